@@ -1,0 +1,87 @@
+"""The environment interface every task implements (true world and biased model in one env).
+
+An env object is static (hashable by identity, closed over at the jit boundary); its methods are
+pure functions over traced pytrees. The *model* is always an argument, never a member, so the same
+code steps the true world and the planner's biased copy:
+
+    true_model, biased_model = env.make_models(env.nominal_model(), bias)
+    state = env.reset(key, true_model)
+    next_state, cost = env.step(true_model, state, action)      # cost = c(state, action)
+    obs = env.observe(true_model, state)
+
+``make_models`` is traceable in ``bias`` (only ``jax.Array`` fields of the ``mjx.Model`` change), so
+a sweep over the bias factor is one compile.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from typing import Any
+
+import chex
+import jax
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskDefaults:
+    """The paper's per-task settings (MPPI table and learning details)."""
+
+    horizon: int
+    particles: int
+    variance: float
+    temperature: float
+    filter_coeffs: tuple[float, float, float]
+    step_size: float
+    discount: float
+    buffer_size: int
+    batch_size: int
+    bias: float
+    lambda_0: float
+    lambda_final: float
+    total_steps: int
+    eval_every: int
+    eval_episodes: int
+
+
+class Env(abc.ABC):
+    """A task: MJX physics, cost, observation, random starts and how the model is biased."""
+
+    name: str
+    obs_dim: int
+    action_dim: int
+    episode_length: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+    defaults: TaskDefaults
+
+    def __hash__(self):  # static argument of jitted functions: identity is enough
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+    @abc.abstractmethod
+    def nominal_model(self) -> Any:
+        """The true (unbiased) ``mjx.Model``; built once on the host, not traceable."""
+
+    @abc.abstractmethod
+    def make_models(self, nominal: Any, bias: chex.Numeric) -> tuple[Any, Any]:
+        """(true_model, biased_model) from the nominal model and bias factor b (traceable)."""
+
+    @abc.abstractmethod
+    def reset(self, key: chex.PRNGKey, model: Any) -> Any:
+        """A random initial state. key is consumed."""
+
+    @abc.abstractmethod
+    def step(self, model: Any, state: Any, action: jax.Array) -> tuple[Any, jax.Array]:
+        """(next_state, c(state, action)) for one control step; action [A] in the action bounds."""
+
+    @abc.abstractmethod
+    def observe(self, model: Any, state: Any) -> jax.Array:
+        """Observation [obs_dim] of a state (the Q-network's input)."""
+
+    def reward(self, cost: jax.Array) -> jax.Array:
+        """Per-step reward reported in results: minus the cost."""
+        return -cost

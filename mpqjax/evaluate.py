@@ -1,0 +1,67 @@
+"""Validation protocol (paper sec. 5 and appendix, "Validation").
+
+Every method is scored on the same ``N_eval`` fixed start states, drawn once from one validation
+seed shared by every method and training seed, by running the planner closed-loop on the true
+world for ``episode_length`` steps. All episodes run as one batch (episodes x particles in one
+MJX call). Lambda is frozen at the value it has when validation starts.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Optional
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from mpqjax import mppi
+
+VALIDATION_SEED = 20210503  # shared by every method and run; never derived from a training seed
+
+
+def validation_starts(env: Any, num_episodes: int, seed: int = VALIDATION_SEED) -> Any:
+    """The fixed start states: pytree with leaves [E, ...] (from the true nominal model)."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_episodes)
+    model = env.nominal_model()
+    return jax.vmap(lambda k: env.reset(k, model))(keys)
+
+
+class EvalResult(NamedTuple):
+    """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs."""
+
+    reward: jax.Array
+    cost: jax.Array
+
+
+def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
+                 true_model: Any, planner_model: Any, starts: Any, episode_length: int,
+                 q_fn: Optional[Callable] = None) -> EvalResult:
+    """Closed-loop episodes: plan on ``planner_model``, act on ``true_model``.
+
+    Args:
+      key: PRNG key, consumed (planner noise).
+      env: the task.
+      config, params: planner settings; ``params.lambda_`` is used as is (frozen).
+      true_model: the world the actions are executed in.
+      planner_model: the model MPPI plans on (biased, or the true one for MPPI-true).
+      starts: start states, leaves [E, ...].
+      episode_length: L steps per episode.
+      q_fn: learned value ``(model, s, a) -> q``, or None for plain MPPI.
+    Returns:
+      ``EvalResult`` with reward [E] and cost [E, L].
+    """
+    num = jax.tree.leaves(starts)[0].shape[0]
+
+    def episode(k, s0):
+        def body(carry, k_t):
+            s, plan_state = carry
+            action, plan_state, _ = mppi.plan(k_t, config, params, plan_state, planner_model, s,
+                                              env.step, q_fn)
+            s, cost = env.step(true_model, s, action)
+            return (s, plan_state), cost
+
+        _, costs = jax.lax.scan(body, (s0, mppi.init(config)), jax.random.split(k, episode_length))
+        return costs
+
+    costs = jax.vmap(episode)(jax.random.split(key, num), starts)
+    return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs)

@@ -1,0 +1,267 @@
+"""MPPI over any JAX dynamics, scoring particles by the blended Q-estimate (paper sec. 4, eq. 11).
+
+The planner keeps a mean action sequence ``mean[H, A]`` (its warm start). One iteration:
+
+1. sample Gaussian noise ``eps[K, H, A] ~ N(0, variance)``, optionally smoothed by the
+   autoregressive filter of the authors' code, ``eps_t <- b0 eps_t + b1 eps_{t-1} + b2 eps_{t-2}``
+   applied recursively for t >= 2 (so the first two steps keep their full variance);
+2. particles ``a_k = clip(mean + eps_k, low, high)``; optionally one extra particle of all-zero actions;
+3. roll each particle out on the (biased) model: states s_0..s_H, costs c_i = c(s_i, a_i);
+4. learned values q_i = Qhat(s_i, a_i) for i < H and the terminal q_H = Qhat(s_H, a_{H-1}):
+   **the terminal action is the last planned action repeated**, so a horizon-H plan has H model
+   steps, H costs and H+1 values, and with lambda = 1, Qhat = 0 it is plain H-step MPPI;
+5. score ``S_k = blended_q(c^k, q^k, gamma, lambda)`` (eq. 10, see ``mpqjax.blend``);
+6. weights ``w = softmax(-(S - min S) / beta)``; mean update
+   ``mean <- (1 - alpha) mean + alpha sum_k w_k a_k``.
+
+After the last iteration the action is ``mean[0]`` and the new warm start is the mean shifted by
+one step with the default action (zero) appended. The value of the current state, used for the
+Q-learning targets, is the soft-min (free energy) ``-beta log mean_k exp(-S_k / beta)`` of the last
+iteration's particles (as the authors' code), or the weighted mean ``sum_k w_k S_k``
+(``value_mode="mean"``).
+
+The dynamics are any pure function ``step_fn(model, state, action) -> (next_state, cost)`` where
+``cost = c(state, action)``; the learned value is any ``q_fn(model, state, action) -> scalar``. MJX is
+one such dynamics (``mpqjax.envs``); a user's own pure-JAX model is another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple, Optional
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from mpqjax.blend import blended_q
+
+StepFn = Callable[[Any, Any, jax.Array], tuple[Any, jax.Array]]
+QFn = Callable[[Any, Any, jax.Array], jax.Array]
+
+VALUE_MODES = ("softmin", "mean")
+
+
+@dataclasses.dataclass(frozen=True)
+class MPPIConfig:
+    """Static sizes and switches of the planner (hashable: changing one recompiles).
+
+    Attributes:
+      horizon: H, planned steps.
+      num_particles: K, sampled action sequences per iteration.
+      action_dim: A.
+      iterations: MPPI iterations per real step (the paper uses 1).
+      zero_particle: add one extra particle with the all-zero action sequence (K + 1 in all).
+      value_mode: "softmin" (free energy) or "mean" (weighted mean of S) for the state value.
+    """
+
+    horizon: int = 32
+    num_particles: int = 60
+    action_dim: int = 1
+    iterations: int = 1
+    zero_particle: bool = False
+    value_mode: str = "softmin"
+
+    def __post_init__(self):
+        for name in ("horizon", "num_particles", "action_dim", "iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"MPPIConfig.{name} must be an integer >= 1, got {value!r}")
+        if self.value_mode not in VALUE_MODES:
+            raise ValueError(f"MPPIConfig.value_mode must be one of {VALUE_MODES}, "
+                             f"got {self.value_mode!r}")
+
+
+class MPPIParams(NamedTuple):
+    """Traced float settings of the planner (vmappable; changing one does not recompile).
+
+    Attributes:
+      variance: [] or [A] diagonal variance of the sampling noise.
+      temperature: [] beta of the softmax weights.
+      step_size: [] alpha of the mean update.
+      filter_coeffs: [3] (b0, b1, b2) of the autoregressive noise filter; (1, 0, 0) is none.
+      discount: [] gamma.
+      lambda_: [] blending lambda; 1 with ``q_fn=None`` is plain MPPI.
+      action_low: [A] lower actuator bound.
+      action_high: [A] upper actuator bound.
+    """
+
+    variance: jax.Array
+    temperature: jax.Array
+    step_size: jax.Array
+    filter_coeffs: jax.Array
+    discount: jax.Array
+    lambda_: jax.Array
+    action_low: jax.Array
+    action_high: jax.Array
+
+
+def make_params(action_dim: int, *, variance=0.45, temperature=0.1, step_size=1.0,
+                filter_coeffs=(1.0, 0.0, 0.0), discount=0.99, lambda_=1.0,
+                action_low=-1.0, action_high=1.0) -> MPPIParams:
+    """Builds ``MPPIParams`` from Python or JAX scalars (defaults: the paper's cartpole table)."""
+    f32 = jnp.float32
+    return MPPIParams(
+        variance=jnp.asarray(variance, f32),
+        temperature=jnp.asarray(temperature, f32),
+        step_size=jnp.asarray(step_size, f32),
+        filter_coeffs=jnp.asarray(filter_coeffs, f32),
+        discount=jnp.asarray(discount, f32),
+        lambda_=jnp.asarray(lambda_, f32),
+        action_low=jnp.broadcast_to(jnp.asarray(action_low, f32), (action_dim,)),
+        action_high=jnp.broadcast_to(jnp.asarray(action_high, f32), (action_dim,)),
+    )
+
+
+class MPPIState(NamedTuple):
+    """Warm start of the planner. mean: [H, A]."""
+
+    mean: jax.Array
+
+
+class MPPIInfo(NamedTuple):
+    """Diagnostics of one planning step (of its last iteration).
+
+    Attributes:
+      value: [] value estimate V(s) of the current state (soft-min or weighted mean of S).
+      ess: [] effective sample size 1 / sum_k w_k^2 of the weights, in [1, K].
+      min_cost: [] best particle's blended Q.
+      mean_cost: [] average particle's blended Q.
+    """
+
+    value: jax.Array
+    ess: jax.Array
+    min_cost: jax.Array
+    mean_cost: jax.Array
+
+
+def init(config: MPPIConfig) -> MPPIState:
+    """Zero warm start. Returns MPPIState with mean [H, A]."""
+    return MPPIState(mean=jnp.zeros((config.horizon, config.action_dim), jnp.float32))
+
+
+def filter_noise(eps: jax.Array, coeffs: jax.Array) -> jax.Array:
+    """Autoregressive smoothing of sampled noise along the horizon.
+
+    ``eps_t <- b0 eps_t + b1 eps_{t-1} + b2 eps_{t-2}`` for t >= 2, recursively (the previous
+    entries are already filtered), as the authors' MPPI does; eps_0 and eps_1 are left unchanged.
+
+    Args:
+      eps: [K, H, A] raw noise.
+      coeffs: [3] (b0, b1, b2).
+    Returns:
+      [K, H, A] filtered noise.
+    """
+    chex.assert_rank(eps, 3)
+    chex.assert_shape(coeffs, (3,))
+    horizon = eps.shape[1]
+    if horizon <= 2:
+        return eps
+    seq = jnp.swapaxes(eps, 0, 1)  # [H, K, A]
+
+    def body(carry, e_t):
+        prev1, prev2 = carry
+        out = coeffs[0] * e_t + coeffs[1] * prev1 + coeffs[2] * prev2
+        return (out, prev1), out
+
+    _, rest = jax.lax.scan(body, (seq[1], seq[0]), seq[2:])
+    return jnp.swapaxes(jnp.concatenate([seq[:2], rest], axis=0), 0, 1)
+
+
+def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
+            q_fn: Optional[QFn]) -> tuple[jax.Array, jax.Array]:
+    """Rolls one action sequence out on ``model`` from ``state``.
+
+    Args:
+      model: dynamics model pytree (e.g. an ``mjx.Model``), passed to ``step_fn``.
+      state: initial state pytree s_0.
+      actions: [H, A] actions a_0..a_{H-1}.
+      step_fn: ``(model, s, a) -> (s', c(s, a))``.
+      q_fn: ``(model, s, a) -> Qhat(s, a)``, or None for Qhat = 0 (plain MPC).
+    Returns:
+      costs [H] = c_0..c_{H-1} and values [H+1] = q_0..q_H with q_H = Qhat(s_H, a_{H-1}).
+    """
+
+    def body(s, a):
+        s_next, c = step_fn(model, s, a)
+        return s_next, (s, c)
+
+    last, (states, costs) = jax.lax.scan(body, state, actions)
+    if q_fn is None:
+        return costs, jnp.zeros((actions.shape[0] + 1,), costs.dtype)
+    # All H + 1 Q evaluations as one batched call after the physics, not one per scan step.
+    all_states = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]], axis=0), states, last)
+    all_actions = jnp.concatenate([actions, actions[-1:]], axis=0)
+    q = jax.vmap(q_fn, in_axes=(None, 0, 0))(model, all_states, all_actions)
+    return costs, q.astype(costs.dtype)
+
+
+def _weights(scores: jax.Array, temperature: jax.Array) -> jax.Array:
+    """softmax(-(S - min S) / beta); [K] -> [K], sums to one."""
+    return jax.nn.softmax(-(scores - jnp.min(scores)) / temperature)
+
+
+def _soft_min(scores: jax.Array, temperature: jax.Array) -> jax.Array:
+    """Free energy -beta log mean_k exp(-S_k / beta), computed stably around min S."""
+    s_min = jnp.min(scores)
+    shifted = -(scores - s_min) / temperature
+    return s_min - temperature * (jax.nn.logsumexp(shifted) - jnp.log(scores.shape[0]))
+
+
+def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: MPPIState,
+         model: Any, state: Any, step_fn: StepFn,
+         q_fn: Optional[QFn] = None) -> tuple[jax.Array, MPPIState, MPPIInfo]:
+    """One MPPI planning step from ``state`` on ``model`` (``config.iterations`` iterations).
+
+    Args:
+      key: PRNG key, consumed.
+      config: static sizes.
+      params: traced settings (variance, beta, alpha, filter, gamma, lambda, bounds).
+      mppi_state: warm start, mean [H, A].
+      model: the planner's (biased) model pytree.
+      state: current state pytree.
+      step_fn: ``(model, s, a) -> (s', c(s, a))``.
+      q_fn: ``(model, s, a) -> Qhat(s, a)`` or None (Qhat = 0).
+    Returns:
+      action [A] = updated mean[0]; the shifted warm start for the next step; ``MPPIInfo``.
+    """
+    horizon, num, adim = config.horizon, config.num_particles, config.action_dim
+    chex.assert_shape(mppi_state.mean, (horizon, adim))
+    chex.assert_shape(params.action_low, (adim,))
+    chex.assert_shape(params.action_high, (adim,))
+    std = jnp.sqrt(jnp.broadcast_to(params.variance, (adim,)))
+
+    def score(actions):
+        costs, q = rollout(model, state, actions, step_fn, q_fn)
+        return blended_q(costs, q, params.discount, params.lambda_)
+
+    def iteration(mean, k):
+        eps = jax.random.normal(k, (num, horizon, adim), mean.dtype) * std
+        eps = filter_noise(eps, params.filter_coeffs)
+        actions = jnp.clip(mean[None] + eps, params.action_low, params.action_high)
+        if config.zero_particle:
+            zero = jnp.clip(jnp.zeros((1, horizon, adim), mean.dtype),
+                            params.action_low, params.action_high)
+            actions = jnp.concatenate([actions, zero], axis=0)
+        scores = jax.vmap(score)(actions)
+        w = _weights(scores, params.temperature)
+        new_mean = ((1.0 - params.step_size) * mean
+                    + params.step_size * jnp.tensordot(w, actions, axes=1))
+        return new_mean, (scores, w)
+
+    keys = jax.random.split(key, config.iterations)
+    mean, (scores, w) = jax.lax.scan(iteration, mppi_state.mean, keys)
+    scores, w = scores[-1], w[-1]
+    if config.value_mode == "softmin":
+        value = _soft_min(scores, params.temperature)
+    else:
+        value = jnp.dot(w, scores)
+    info = MPPIInfo(value=value, ess=1.0 / jnp.sum(w ** 2), min_cost=jnp.min(scores),
+                    mean_cost=jnp.mean(scores))
+    return mean[0], shift(MPPIState(mean)), info
+
+
+def shift(mppi_state: MPPIState) -> MPPIState:
+    """Warm start for the next real step: drop mean[0], append the default (zero) action."""
+    mean = mppi_state.mean
+    return MPPIState(jnp.concatenate([mean[1:], jnp.zeros_like(mean[:1])], axis=0))

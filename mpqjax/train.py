@@ -1,0 +1,360 @@
+"""The MPQ(lambda) learning loop (paper Alg. 1 with its practical modification), as pure JAX.
+
+One training step at real time t, state s_t:
+
+1. lam_t from the schedule (``mpqjax.schedule``);
+2. MPPI on the *biased* model, particles scored by the blended Q (eq. 11): action a_t, value V(s_t);
+3. practical modification (paper sec. 4, used in all its experiments): V(s_t) is also the target of
+   the previous transition, ``y_{t-1} = c_{t-1} + gamma V(s_t)``, which enters the FIFO buffer.
+   Episodes end by a time limit, so the last transition of an episode has no planned successor
+   and is not stored (one transition in ``episode_length``);
+4. a_t is executed in the *true* world: c_t = c(s_t, a_t), s_{t+1};
+5. ``updates_per_step`` Adam steps on ``(y - Qhat(s, a))^2`` (eq. 12) over minibatches, once the buffer
+   holds a batch.
+
+With ``exact_targets=True`` the buffer keeps (s, a, c, s', warm start at s') instead and every
+minibatch target is recomputed as in Alg. 1 line 10, ``y = c + gamma min_phi Q^lam(s', .)``, by
+running the planner from each s' with the current Qhat and lambda (B times the planning cost).
+
+``make_train(env, config)`` returns a ``Trainer`` of pure functions; callers jit them. Static sizes
+live in ``TrainConfig``; every float lives in ``HParams`` (traced), so a sweep over lambda, bias, beta
+or the learning rate is one compile and can be vmapped, as can the training seed (``init``'s key).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple, Optional
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from mpqjax import buffer as replay
+from mpqjax import evaluate as evaluation
+from mpqjax import mppi
+from mpqjax import q_network
+from mpqjax import schedule
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Static part of a run (hashable; a change recompiles).
+
+    Attributes:
+      mppi: planner sizes.
+      q_hidden: hidden widths of Qhat (paper: 2 x 100).
+      buffer_size: FIFO capacity (paper: 1500 cartpole, 3000 otherwise).
+      batch_size: minibatch size (paper: 64).
+      updates_per_step: Adam steps per real step.
+      total_steps: T, training steps (also fixes the lambda decay rate).
+      eval_every: training steps between validations.
+      eval_episodes: N_eval fixed validation starts.
+      episode_length: steps per training and validation episode.
+      use_q: False gives plain MPPI (Qhat = 0, lambda = 1): the baselines.
+      exact_targets: recompute targets by planning from each sampled s' (Alg. 1) instead of
+        storing the planner's value (the practical modification).
+    """
+
+    mppi: mppi.MPPIConfig
+    q_hidden: tuple[int, ...] = (100, 100)
+    buffer_size: int = 1500
+    batch_size: int = 64
+    updates_per_step: int = 1
+    total_steps: int = 100_000
+    eval_every: int = 4000
+    eval_episodes: int = 30
+    episode_length: int = 100
+    use_q: bool = True
+    exact_targets: bool = False
+
+    def __post_init__(self):
+        for name in ("buffer_size", "batch_size", "updates_per_step", "total_steps", "eval_every",
+                     "eval_episodes", "episode_length"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {value!r}")
+        if any((not isinstance(w, int)) or w < 1 for w in self.q_hidden):
+            raise ValueError(f"TrainConfig.q_hidden must be positive integers, got {self.q_hidden}")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(f"TrainConfig.buffer_size ({self.buffer_size}) must be >= batch_size "
+                             f"({self.batch_size})")
+        if self.total_steps % self.eval_every:
+            raise ValueError(f"TrainConfig.total_steps ({self.total_steps}) must be a multiple of "
+                             f"eval_every ({self.eval_every})")
+
+    @property
+    def num_blocks(self) -> int:
+        """Training blocks of ``eval_every`` steps, each followed by a validation."""
+        return self.total_steps // self.eval_every
+
+
+class HParams(NamedTuple):
+    """Traced floats of a run (all scalars except filter_coeffs [3])."""
+
+    lambda_0: jax.Array
+    lambda_final: jax.Array
+    discount: jax.Array
+    temperature: jax.Array
+    variance: jax.Array
+    step_size: jax.Array
+    filter_coeffs: jax.Array
+    learning_rate: jax.Array
+    bias: jax.Array
+
+
+def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=0.1,
+                 variance=0.45, step_size=1.0, filter_coeffs=(1.0, 0.0, 0.0), learning_rate=1e-3,
+                 bias=-0.5) -> HParams:
+    """HParams from Python numbers (defaults: the paper's cartpole), range-checked."""
+    for name, value, low, high in (("lambda_0", lambda_0, 0.0, 1.0),
+                                   ("lambda_final", lambda_final, 0.0, 1.0),
+                                   ("discount", discount, 0.0, 1.0),
+                                   ("step_size", step_size, 0.0, 1.0)):
+        if not low <= float(value) <= high:
+            raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+    for name, value in (("temperature", temperature), ("variance", variance),
+                        ("learning_rate", learning_rate)):
+        if not float(value) > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+    if len(tuple(filter_coeffs)) != 3:
+        raise ValueError(f"filter_coeffs must have 3 entries (b0, b1, b2), got {filter_coeffs}")
+    if not float(bias) > -1.0:
+        raise ValueError(f"bias must be > -1 (masses scale by 1 + b), got {bias}")
+    if float(lambda_final) == 0.0 and float(lambda_0) > 0.0:
+        raise ValueError("lambda_final must be > 0 when lambda_0 > 0 (the decay "
+                         "lam_0 / (1 + kappa sqrt(t)) never reaches 0)")
+    f32 = jnp.float32
+    return HParams(*(jnp.asarray(v, f32) for v in (
+        lambda_0, lambda_final, discount, temperature, variance, step_size, filter_coeffs,
+        learning_rate, bias)))
+
+
+class Transition(NamedTuple):
+    """One buffer row. next_state / next_mean are None unless exact targets are on."""
+
+    obs: jax.Array
+    action: jax.Array
+    target: jax.Array
+    cost: jax.Array
+    next_state: Any = None
+    next_mean: Any = None
+
+
+class Pending(NamedTuple):
+    """The last transition, waiting for V(s_{t+1}) to become its target."""
+
+    obs: jax.Array
+    action: jax.Array
+    cost: jax.Array
+    valid: jax.Array
+
+
+class TrainState(NamedTuple):
+    """Everything a run carries between steps (one training seed)."""
+
+    key: jax.Array
+    q: q_network.QTrainState
+    buffer: replay.Buffer
+    env_state: Any
+    plan_state: mppi.MPPIState
+    pending: Pending
+    episode_step: jax.Array
+    step: jax.Array
+
+
+class StepMetrics(NamedTuple):
+    """Per-step diagnostics, averaged over a block by ``train_block``."""
+
+    loss: jax.Array
+    lambda_: jax.Array
+    value: jax.Array
+    ess: jax.Array
+    cost: jax.Array
+
+
+class BlockMetrics(NamedTuple):
+    """A block's averaged step metrics, then the validation that ends it."""
+
+    train: StepMetrics
+    eval_reward: jax.Array  # [E]
+    eval_lambda: jax.Array  # []
+    step: jax.Array  # [] env steps taken when validating
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """Pure functions of one MPQ(lambda) (or plain MPPI) run. Callers jit and vmap them."""
+
+    env: Any
+    config: TrainConfig
+
+    @property
+    def network(self) -> q_network.QNetwork:
+        return q_network.QNetwork(hidden=self.config.q_hidden)
+
+    # ----------------------------------------------------------------- pieces
+    def models(self, hparams: HParams) -> tuple[Any, Any]:
+        """(true, biased) models; the nominal model is a compile-time constant, only the biased
+        fields are traced."""
+        return self.env.make_models(self.env.nominal_model(), hparams.bias)
+
+    def lambda_at(self, step: jax.Array, hparams: HParams) -> jax.Array:
+        if not self.config.use_q:
+            return jnp.ones((), jnp.float32)
+        return schedule.lambda_at(step, hparams.lambda_0, hparams.lambda_final,
+                                  self.config.total_steps)
+
+    def mppi_params(self, hparams: HParams, lambda_: jax.Array) -> mppi.MPPIParams:
+        return mppi.MPPIParams(
+            variance=hparams.variance, temperature=hparams.temperature,
+            step_size=hparams.step_size, filter_coeffs=hparams.filter_coeffs,
+            discount=hparams.discount, lambda_=lambda_,
+            action_low=jnp.asarray(self.env.action_low), action_high=jnp.asarray(self.env.action_high))
+
+    def q_fn(self, q_params: Any) -> Optional[mppi.QFn]:
+        """Qhat as the planner's ``(model, s, a) -> q``, or None for plain MPPI."""
+        if not self.config.use_q:
+            return None
+        network, env = self.network, self.env
+        return lambda model, s, a: network.apply(q_params, env.observe(model, s), a)
+
+    # ----------------------------------------------------------------- API
+    def init(self, key: chex.PRNGKey, hparams: HParams) -> TrainState:
+        """Initial state of one run. key is consumed (it is the training seed)."""
+        cfg, env = self.config, self.env
+        k_q, k_env, k_run = jax.random.split(key, 3)
+        true_model, _ = self.models(hparams)
+        env_state = env.reset(k_env, true_model)
+        q = q_network.init(k_q, self.network, env.obs_dim, env.action_dim, hparams.learning_rate)
+        obs = env.observe(true_model, env_state)
+        action = jnp.zeros((env.action_dim,), jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        if cfg.exact_targets:
+            example = Transition(obs, action, zero, zero, env_state,
+                                 mppi.init(cfg.mppi).mean)
+        else:
+            example = Transition(obs, action, zero, zero)
+        return TrainState(
+            key=k_run, q=q, buffer=replay.init(example, cfg.buffer_size), env_state=env_state,
+            plan_state=mppi.init(cfg.mppi), pending=Pending(obs, action, zero, jnp.array(False)),
+            episode_step=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32))
+
+    def train_step(self, state: TrainState, hparams: HParams) -> tuple[TrainState, StepMetrics]:
+        """One real step: plan (biased model), store target, act (true world), update Qhat."""
+        cfg, env = self.config, self.env
+        true_model, biased_model = self.models(hparams)
+        key, k_plan, k_reset, k_update = jax.random.split(state.key, 4)
+        lam = self.lambda_at(state.step, hparams)
+        params = self.mppi_params(hparams, lam)
+        action, plan_state, info = mppi.plan(k_plan, cfg.mppi, params, state.plan_state,
+                                             biased_model, state.env_state, env.step,
+                                             self.q_fn(state.q.params))
+        obs = env.observe(true_model, state.env_state)
+        next_env_state, cost = env.step(true_model, state.env_state, action)
+        done = state.episode_step + 1 >= cfg.episode_length
+
+        buffer = state.buffer
+        if cfg.use_q and cfg.exact_targets:
+            buffer = replay.add(buffer, Transition(obs, action, cost, cost, next_env_state,
+                                                   plan_state.mean))
+        elif cfg.use_q:
+            p = state.pending
+            target = p.cost + hparams.discount * info.value
+            buffer = replay.add(buffer, Transition(p.obs, p.action, target, p.cost), p.valid)
+
+        q_state, loss = state.q, jnp.zeros((), jnp.float32)
+        if cfg.use_q:
+            q_state, loss = self._update_q(k_update, q_state, buffer, hparams, lam)
+
+        # Time limit: start a new episode from a random state with a fresh warm start.
+        reset_state = env.reset(k_reset, true_model)
+        select = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
+        new_state = TrainState(
+            key=key, q=q_state, buffer=buffer,
+            env_state=select(reset_state, next_env_state),
+            plan_state=select(mppi.init(cfg.mppi), plan_state),
+            pending=Pending(obs, action, cost, jnp.logical_not(done)),
+            episode_step=jnp.where(done, 0, state.episode_step + 1),
+            step=state.step + 1)
+        return new_state, StepMetrics(loss, lam, info.value, info.ess, cost)
+
+    def _update_q(self, key, q_state, buffer, hparams, lam):
+        cfg = self.config
+
+        def one_update(q, k):
+            k_sample, k_target = jax.random.split(k)
+            batch = replay.sample(k_sample, buffer, cfg.batch_size)
+            target = batch.target
+            if cfg.exact_targets:
+                target = batch.cost + hparams.discount * self._planned_values(
+                    k_target, q.params, batch.next_state, batch.next_mean, hparams, lam)
+            return q_network.update(q, self.network, batch.obs, batch.action, target)
+
+        def run(q):
+            q, losses = jax.lax.scan(one_update, q, jax.random.split(key, cfg.updates_per_step))
+            return q, jnp.mean(losses)
+
+        return jax.lax.cond(buffer.size >= cfg.batch_size, run,
+                            lambda q: (q, jnp.zeros((), jnp.float32)), q_state)
+
+    def _planned_values(self, key, q_params, states, means, hparams, lam):
+        """V(s') by planning from each state of a batch (Alg. 1 line 10). Returns [B]."""
+        _, biased_model = self.models(hparams)
+        params = self.mppi_params(hparams, lam)
+        q_fn = self.q_fn(q_params)
+
+        def value(k, s, mean):
+            _, _, info = mppi.plan(k, self.config.mppi, params, mppi.MPPIState(mean),
+                                   biased_model, s, self.env.step, q_fn)
+            return info.value
+
+        keys = jax.random.split(key, jax.tree.leaves(states)[0].shape[0])
+        return jax.lax.stop_gradient(jax.vmap(value)(keys, states, means))
+
+    def evaluate(self, key: chex.PRNGKey, q_params: Any, lambda_: jax.Array, hparams: HParams,
+                 starts: Any) -> jax.Array:
+        """Validation reward [E] from the fixed starts, planning on the biased model with lambda
+        frozen. (MPPI-true is this with ``hparams.bias = 0``: the biased model is then the true one.)"""
+        true_model, biased_model = self.models(hparams)
+        result = evaluation.run_episodes(
+            key, self.env, self.config.mppi, self.mppi_params(hparams, lambda_), true_model,
+            biased_model, starts, self.config.episode_length, self.q_fn(q_params))
+        return result.reward
+
+    def train_block(self, state: TrainState, hparams: HParams,
+                    starts: Any) -> tuple[TrainState, BlockMetrics]:
+        """``eval_every`` training steps under ``lax.scan``, then one validation."""
+        state, metrics = jax.lax.scan(lambda s, _: self.train_step(s, hparams), state, None,
+                                      length=self.config.eval_every)
+        return state, self._validate(state, hparams, starts,
+                                     jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics))
+
+    def _validate(self, state, hparams, starts, train_metrics):
+        # The validation key comes from the run's stream but does not advance it, so a run's
+        # training trajectory does not depend on how often it is validated.
+        k_eval = jax.random.fold_in(state.key, 1)
+        lam = self.lambda_at(state.step, hparams)
+        reward = self.evaluate(k_eval, state.q.params, lam, hparams, starts)
+        return BlockMetrics(train_metrics, reward, lam, state.step)
+
+    def initial_validation(self, state: TrainState, hparams: HParams, starts: Any) -> BlockMetrics:
+        """The validation at env step 0 (before any learning)."""
+        zeros = StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))
+        return self._validate(state, hparams, starts, zeros)
+
+    def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
+        """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.
+
+        Returns the final state and ``BlockMetrics`` with a leading axis of num_blocks + 1.
+        """
+        state = self.init(key, hparams)
+        first = self.initial_validation(state, hparams, starts)
+        state, rest = jax.lax.scan(lambda s, _: self.train_block(s, hparams, starts), state, None,
+                                   length=self.config.num_blocks)
+        return state, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
+
+
+def make_train(env: Any, config: TrainConfig) -> Trainer:
+    """The pure functions of a run on ``env`` (purejaxrl style: ``make_train(config)``)."""
+    return Trainer(env, config)
