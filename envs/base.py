@@ -16,12 +16,22 @@ a sweep over the bias factor is one compile.
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
+import io
 from typing import Any
 
 import chex
 import jax
 import numpy as np
+
+
+def import_mjx():
+    """``mujoco.mjx``, imported without its "Failed to import warp" print: we build every model
+    with ``impl="jax"`` and do not need warp-lang."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,9 +25,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
-from mpqjax.envs.base import Env, TaskDefaults
+from mpqjax.envs.base import Env, TaskDefaults, import_mjx
+
+mjx = import_mjx()
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "cartpole.xml")
 

@@ -196,13 +196,13 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
     return costs, q.astype(costs.dtype)
 
 
-def _weights(scores: jax.Array, temperature: jax.Array) -> jax.Array:
-    """softmax(-(S - min S) / beta); [K] -> [K], sums to one."""
+def weights(scores: jax.Array, temperature: jax.Array) -> jax.Array:
+    """MPPI weights softmax(-(S - min S) / beta). scores: [K] -> [K], summing to one."""
     return jax.nn.softmax(-(scores - jnp.min(scores)) / temperature)
 
 
-def _soft_min(scores: jax.Array, temperature: jax.Array) -> jax.Array:
-    """Free energy -beta log mean_k exp(-S_k / beta), computed stably around min S."""
+def soft_min(scores: jax.Array, temperature: jax.Array) -> jax.Array:
+    """Free energy -beta log mean_k exp(-S_k / beta), computed stably around min S. [K] -> []."""
     s_min = jnp.min(scores)
     shifted = -(scores - s_min) / temperature
     return s_min - temperature * (jax.nn.logsumexp(shifted) - jnp.log(scores.shape[0]))
@@ -244,7 +244,7 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
                             params.action_low, params.action_high)
             actions = jnp.concatenate([actions, zero], axis=0)
         scores = jax.vmap(score)(actions)
-        w = _weights(scores, params.temperature)
+        w = weights(scores, params.temperature)
         new_mean = ((1.0 - params.step_size) * mean
                     + params.step_size * jnp.tensordot(w, actions, axes=1))
         return new_mean, (scores, w)
@@ -253,7 +253,7 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
     mean, (scores, w) = jax.lax.scan(iteration, mppi_state.mean, keys)
     scores, w = scores[-1], w[-1]
     if config.value_mode == "softmin":
-        value = _soft_min(scores, params.temperature)
+        value = soft_min(scores, params.temperature)
     else:
         value = jnp.dot(w, scores)
     info = MPPIInfo(value=value, ess=1.0 / jnp.sum(w ** 2), min_cost=jnp.min(scores),

@@ -1,0 +1,420 @@
+#!/usr/bin/env python
+"""Reproduce the paper's comparison on one task: MPQ(lambda) vs MPPI with the true and the biased model.
+
+    python experiments/run.py --env cartpole            # the paper's cartpole setup (3 seeds)
+    python experiments/run.py --env cartpole --steps 8000 --eval-every 2000 --seeds 2
+
+Writes results.json, curves.csv and curves.png to --out (default: a new folder under runs/).
+Run with --help for every flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import os
+import platform
+import sys
+import time
+
+METHODS = ("mpq", "mppi-true", "mppi-biased")
+LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)"}
+
+
+class UsageError(Exception):
+    """Bad command-line input: reported as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one clear line instead of usage + message
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="run.py",
+        description="MPQ(λ) against MPPI with the true and the biased model, on the paper's "
+                    "validation protocol (fixed start states shared by every method). Defaults "
+                    "not given below come from the task (the paper's tables).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", default="cartpole", help="task name (see mpqjax.envs.names())")
+    p.add_argument("--methods", default=",".join(METHODS),
+                   help="comma list of: " + ", ".join(METHODS))
+    p.add_argument("--steps", type=int, default=None,
+                   help="MPQ(λ) training steps (real env steps) per seed [task: 100000]")
+    p.add_argument("--seeds", type=int, default=3, help="number of training seeds, run as one batch")
+    p.add_argument("--seed", type=int, default=0, help="first training seed (seeds are seed..seed+n-1)")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="training steps between validations; must divide --steps [task: 4000]")
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="fixed validation start states (episodes per validation) [task: 30]")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="steps per training and validation episode [task: 100]")
+    p.add_argument("--lambda", dest="lambda_0", type=float, default=None,
+                   help="initial λ in [0, 1] [task: 1.0]")
+    p.add_argument("--lambda-final", type=float, default=None,
+                   help="λ at the end of training, in (0, --lambda]; equal to --lambda for a "
+                        "constant λ [task: 0.75]")
+    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H [task: 32]")
+    p.add_argument("--particles", type=int, default=None, help="MPPI particles K [task: 60]")
+    p.add_argument("--iterations", type=int, default=1, help="MPPI iterations per real step")
+    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance [task: 0.45]")
+    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β [task: 0.1]")
+    p.add_argument("--discount", type=float, default=None, help="discount γ [task: 0.99]")
+    p.add_argument("--bias", type=float, default=None,
+                   help="model bias factor b (> -1): the planner's masses are x (1 + b) [task: -0.5]")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate of the Q-network")
+    p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size [task: 64]")
+    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: 1500]")
+    p.add_argument("--updates-per-step", type=int, default=1, help="Adam steps per real step")
+    p.add_argument("--exact-targets", action="store_true",
+                   help="Alg. 1 as written: recompute every minibatch target by planning from s' "
+                        "(slow) instead of storing the planner's value (the paper's practical variant)")
+    p.add_argument("--out", default=None,
+                   help="output folder; must not exist or be empty [default: runs/<env>-<time>]")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write TensorBoard event files to OUT/tensorboard")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+    return p
+
+
+def parse_args(argv):
+    """Parses and checks everything that does not need JAX; raises UsageError."""
+    args = build_parser().parse_args(argv)
+    import mpqjax.envs as envs  # light: does not build any model
+
+    if args.env not in envs.names():
+        raise UsageError(f"unknown env {args.env!r}; valid names: {', '.join(envs.names())}")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise UsageError(f"--methods: unknown {', '.join(bad) or '(empty)'}; valid: {', '.join(METHODS)}")
+    args.methods = list(dict.fromkeys(methods))
+    return args
+
+
+def resolve(args, env):
+    """Fills task defaults and range-checks the final settings; raises UsageError."""
+    d = env.defaults
+    pick = lambda v, default: default if v is None else v
+    args.steps = pick(args.steps, d.total_steps)
+    args.eval_every = pick(args.eval_every, d.eval_every)
+    args.eval_episodes = pick(args.eval_episodes, d.eval_episodes)
+    args.episode_length = pick(args.episode_length, env.episode_length)
+    args.lambda_0 = pick(args.lambda_0, d.lambda_0)
+    args.lambda_final = pick(args.lambda_final, d.lambda_final)
+    args.horizon = pick(args.horizon, d.horizon)
+    args.particles = pick(args.particles, d.particles)
+    args.variance = pick(args.variance, d.variance)
+    args.temperature = pick(args.temperature, d.temperature)
+    args.discount = pick(args.discount, d.discount)
+    args.bias = pick(args.bias, d.bias)
+    args.batch_size = pick(args.batch_size, d.batch_size)
+    args.buffer_size = pick(args.buffer_size, d.buffer_size)
+    for name in ("steps", "seeds", "eval_every", "eval_episodes", "episode_length", "horizon",
+                 "particles", "iterations", "batch_size", "buffer_size", "updates_per_step"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.steps % args.eval_every:
+        raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")
+    if not 0.0 <= args.lambda_0 <= 1.0:
+        raise UsageError(f"--lambda must be in [0, 1], got {args.lambda_0}")
+    if not 0.0 <= args.lambda_final <= 1.0:
+        raise UsageError(f"--lambda-final must be in [0, 1], got {args.lambda_final}")
+    if args.lambda_final > args.lambda_0:
+        raise UsageError(f"--lambda-final ({args.lambda_final}) must be <= --lambda ({args.lambda_0})")
+    if args.lambda_final == 0.0 and args.lambda_0 > 0.0:
+        raise UsageError("--lambda-final must be > 0 (λ0 / (1 + κ√t) never reaches 0); "
+                         "use --lambda 0 --lambda-final 0 for a constant λ = 0")
+    if not 0.0 <= args.discount <= 1.0:
+        raise UsageError(f"--discount must be in [0, 1], got {args.discount}")
+    for name in ("variance", "temperature", "lr"):
+        if not getattr(args, name) > 0:
+            raise UsageError(f"--{name} must be > 0, got {getattr(args, name)}")
+    if not args.bias > -1.0:
+        raise UsageError(f"--bias must be > -1 (masses scale by 1 + b), got {args.bias}")
+    if args.buffer_size < args.batch_size:
+        raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
+
+
+def prepare_out(path, env_name):
+    if path is None:
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        path = os.path.join("runs", f"{env_name}-{stamp}")
+    if os.path.exists(path) and (not os.path.isdir(path) or os.listdir(path)):
+        raise UsageError(f"--out {path} exists and is not empty; refusing to overwrite earlier results")
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, ".write-test")
+        open(probe, "w").close()
+        os.remove(probe)
+    except OSError as e:
+        raise UsageError(f"--out {path}: cannot write there ({e.strerror})")
+    return path
+
+
+def write_atomic(path, text):
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def mean_se(values):
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, None
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    return mean, math.sqrt(var / n)
+
+
+def fmt(mean, se):
+    return f"{mean:9.2f} ± {se:6.2f}" if se is not None else f"{mean:9.2f}"
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(sys.argv[1:] if argv is None else argv)
+    except UsageError as e:
+        print(f"run.py: error: {e}", file=sys.stderr)
+        return 2
+
+    # Heavy imports only after the cheap checks, so bad input answers at once.
+    import jax
+    cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    import jax.numpy as jnp
+    import numpy as np
+
+    import mpqjax
+    import mpqjax.envs as envs
+    from mpqjax import evaluate, mppi, train
+
+    env = envs.make(args.env)
+    try:
+        resolve(args, env)
+        out = prepare_out(args.out, args.env)
+    except UsageError as e:
+        print(f"run.py: error: {e}", file=sys.stderr)
+        return 2
+
+    d = env.defaults
+    plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
+                               action_dim=env.action_dim, iterations=args.iterations)
+    cfg = train.TrainConfig(
+        mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
+        updates_per_step=args.updates_per_step, total_steps=args.steps, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, episode_length=args.episode_length,
+        exact_targets=args.exact_targets)
+    hp = train.make_hparams(
+        lambda_0=args.lambda_0, lambda_final=args.lambda_final, discount=args.discount,
+        temperature=args.temperature, variance=args.variance, step_size=d.step_size,
+        filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias)
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
+    starts = evaluate.validation_starts(env, args.eval_episodes)
+
+    config = {k: v for k, v in vars(args).items()}
+    config.update(out=out, validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
+                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(cfg.q_hidden),
+                  value_mode=plan_cfg.value_mode,
+                  terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
+    results = {"env": args.env, "config": config, "versions": versions(), "machine": machine(jax),
+               "methods": {}}
+    rows = []
+    timing = {}
+    t_start = time.perf_counter()
+    writer = None
+    if args.tensorboard:
+        from tensorboardX import SummaryWriter
+        writer = SummaryWriter(os.path.join(out, "tensorboard"))
+
+    baselines = [m for m in args.methods if m != "mpq"]
+    if baselines:
+        # Both MPPI baselines are one program: the same planner without Q, vmapped over the
+        # planner's bias factor (0 = the true model) and the seeds.
+        base = train.make_train(env, dataclasses_replace(cfg, use_q=False))
+        biases = jnp.asarray([0.0 if m == "mppi-true" else args.bias for m in baselines])
+        hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
+        ones = jnp.ones((), jnp.float32)
+        fn = jax.vmap(jax.vmap(lambda k, h: base.evaluate(k, None, ones, h, starts), (0, None)),
+                      (None, 0))
+        eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
+        timing["mppi_compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rewards = np.asarray(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
+        timing["mppi_run_s"] = time.perf_counter() - t0
+        for mi, m in enumerate(baselines):
+            per_seed = rewards[mi].mean(axis=-1).tolist()
+            mean, se = mean_se(per_seed)
+            results["methods"][m] = {
+                "label": LABELS[m], "per_seed_final": per_seed, "per_seed_best": per_seed,
+                "final_mean": mean, "final_se": se, "best_mean": mean, "best_se": se,
+                "note": "no learning: evaluated once on the validation starts, drawn as a "
+                        "dashed line", "planner_bias": float(biases[mi])}
+            for si, s in enumerate(seeds):
+                rows.append({"method": m, "seed": s, "env_step": 0, "reward": per_seed[si],
+                             "lambda": 1.0, "q_loss": "", "ess": "", "train_cost": ""})
+
+    if "mpq" in args.methods:
+        trainer = train.make_train(env, cfg)
+        init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
+        first_fn = jax.jit(jax.vmap(trainer.initial_validation, (0, None, None)))
+        block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None)), donate_argnums=0)
+        t0 = time.perf_counter()
+        state = init_fn(keys, hp)
+        first_c = first_fn.lower(state, hp, starts).compile()
+        block_c = block_fn.lower(state, hp, starts).compile()
+        timing["mpq_compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        history = [jax.device_get(first_c(state, hp, starts))]
+        bar = progress(args.steps, args.no_progress)
+        for _ in range(cfg.num_blocks):
+            state, metrics = block_c(state, hp, starts)
+            metrics = jax.device_get(metrics)
+            history.append(metrics)
+            latest = float(np.mean(metrics.eval_reward))
+            bar.set_postfix_str(f"val reward {latest:.1f}, λ {float(np.mean(metrics.eval_lambda)):.3f}")
+            bar.update(cfg.eval_every)
+            if writer is not None:
+                step = int(np.max(metrics.step))
+                writer.add_scalar("mpq/val_reward_mean", latest, step)
+                writer.add_scalar("mpq/lambda", float(np.mean(metrics.eval_lambda)), step)
+                writer.add_scalar("mpq/q_loss", float(np.mean(metrics.train.loss)), step)
+        bar.close()
+        timing["mpq_run_s"] = time.perf_counter() - t0
+        per_val = np.stack([h.eval_reward.mean(axis=-1) for h in history], axis=1)  # [S, V]
+        steps_axis = [int(np.max(h.step)) for h in history]
+        final, best = per_val[:, -1].tolist(), per_val.max(axis=1).tolist()
+        fm, fs = mean_se(final)
+        bm, bs = mean_se(best)
+        results["methods"]["mpq"] = {
+            "label": LABELS["mpq"], "per_seed_final": final, "per_seed_best": best,
+            "final_mean": fm, "final_se": fs, "best_mean": bm, "best_se": bs,
+            "curve_steps": steps_axis, "curve_mean": per_val.mean(axis=0).tolist()}
+        for vi, h in enumerate(history):
+            for si, s in enumerate(seeds):
+                rows.append({"method": "mpq", "seed": s, "env_step": steps_axis[vi],
+                             "reward": float(per_val[si, vi]), "lambda": float(h.eval_lambda[si]),
+                             "q_loss": float(h.train.loss[si]), "ess": float(h.train.ess[si]),
+                             "train_cost": float(h.train.cost[si])})
+    if writer is not None:
+        writer.close()
+
+    timing["wall_s"] = time.perf_counter() - t_start
+    results["timing"] = timing
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["method", "seed", "env_step", "reward", "lambda", "q_loss",
+                                        "ess", "train_cost"])
+    w.writeheader()
+    w.writerows(rows)
+    write_atomic(os.path.join(out, "curves.csv"), buf.getvalue())
+    write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
+    plot(results, os.path.join(out, "curves.png"), args)
+    print_table(results, out)
+    return 0
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+    return dataclasses.replace(obj, **kw)
+
+
+def progress(total, disabled):
+    from tqdm import tqdm
+    return tqdm(total=total, unit="step", desc="MPQ(λ)", disable=disabled, dynamic_ncols=True,
+                smoothing=0.3)
+
+
+def versions():
+    from importlib import metadata
+    names = ["mpqjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "brax",
+             "orbax-checkpoint", "numpy"]
+    out = {}
+    for n in names:
+        try:
+            out[n] = metadata.version(n)
+        except metadata.PackageNotFoundError:
+            out[n] = None
+    out["python"] = platform.python_version()
+    return out
+
+
+def machine(jax):
+    return {"platform": platform.platform(), "processor": platform.processor(),
+            "cpu_count": os.cpu_count(), "jax_backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()]}
+
+
+def plot(results, path, args):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    methods = results["methods"]
+    styles = {"mppi-true": ("tab:green", "--"), "mppi-biased": ("tab:red", "--")}
+    x_max = args.steps
+    if "mpq" in methods:
+        r = methods["mpq"]
+        seeds_curves = {}
+        with open(os.path.join(os.path.dirname(path), "curves.csv")) as f:
+            for row in csv.DictReader(f):
+                if row["method"] == "mpq":
+                    seeds_curves.setdefault(row["seed"], []).append(float(row["reward"]))
+        y = np.array(list(seeds_curves.values()))  # [S, V]
+        x = np.array(r["curve_steps"])
+        mean = y.mean(axis=0)
+        ax.plot(x, mean, color="tab:blue", lw=2,
+                label=f"MPQ(λ), λ {args.lambda_0:g}→{args.lambda_final:g}")
+        if y.shape[0] > 1:
+            se = y.std(axis=0, ddof=1) / np.sqrt(y.shape[0])
+            ax.fill_between(x, mean - se, mean + se, color="tab:blue", alpha=0.25, lw=0)
+    for m, (color, ls) in styles.items():
+        if m in methods:
+            r = methods[m]
+            ax.axhline(r["final_mean"], color=color, ls=ls, lw=1.6, label=r["label"])
+            if r["final_se"]:
+                ax.axhspan(r["final_mean"] - r["final_se"], r["final_mean"] + r["final_se"],
+                           color=color, alpha=0.12, lw=0)
+    ax.set_xlim(0, x_max)
+    ax.set_xlabel("training steps (real env steps)")
+    ax.set_ylabel(f"average validation reward ({args.eval_episodes} episodes)")
+    n = args.seeds
+    ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
+                 f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=9)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def print_table(results, out):
+    print()
+    print(f"{'method':<22}{'final reward':>20}{'best reward':>20}")
+    for m, r in results["methods"].items():
+        print(f"{r['label']:<22}{fmt(r['final_mean'], r['final_se']):>20}"
+              f"{fmt(r['best_mean'], r['best_se']):>20}")
+    t = results["timing"]
+    parts = [f"wall {t['wall_s']:.1f} s"]
+    for k in ("mpq_compile_s", "mpq_run_s", "mppi_compile_s", "mppi_run_s"):
+        if k in t:
+            parts.append(f"{k[:-2].replace('_', ' ')} {t[k]:.1f} s")
+    print("; ".join(parts))
+    print(f"results in {out}/ (results.json, curves.csv, curves.png)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""Buffer, lambda schedule, the training step (practical and exact targets), recompiles, learning."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpqjax import buffer as replay
+from mpqjax import evaluate, mppi, schedule, train
+from toy_env import PointMass
+
+
+# ------------------------------------------------------------------ buffer and schedule
+def test_buffer_fifo_and_valid_flag():
+    buf = replay.init({"x": jnp.zeros(2), "y": jnp.zeros(())}, 3)
+    add = jax.jit(replay.add)
+    for i in range(5):
+        buf = add(buf, {"x": jnp.full(2, i), "y": jnp.asarray(10.0 * i)}, True)
+    buf = add(buf, {"x": jnp.full(2, 99.0), "y": jnp.asarray(99.0)}, False)  # skipped
+    assert int(buf.size) == 3 and int(buf.insert) == 2
+    np.testing.assert_array_equal(buf.data["y"], [30.0, 40.0, 20.0])  # rows 0,1 overwritten
+    batch = replay.sample(jax.random.PRNGKey(0), buf, 200)
+    assert set(np.asarray(batch["y"]).tolist()) == {20.0, 30.0, 40.0}
+    part = replay.add(replay.init(jnp.zeros(()), 10), jnp.asarray(7.0))
+    assert set(np.asarray(replay.sample(jax.random.PRNGKey(1), part, 50)).tolist()) == {7.0}
+
+
+def test_lambda_schedule():
+    T = 100_000
+    lam = schedule.lambda_at(jnp.array([0, 25_000, T]), 1.0, 0.75, T)
+    np.testing.assert_allclose(lam, [1.0, 1.0 / (1 + (1 / 0.75 - 1) * 0.5), 0.75], rtol=1e-6)
+    assert bool(jnp.all(jnp.diff(schedule.lambda_at(jnp.arange(0, T, 1000), 1.0, 0.75, T)) <= 0))
+    np.testing.assert_allclose(schedule.lambda_at(jnp.arange(5) * 1000, 0.8, 0.8, T), 0.8)
+    np.testing.assert_allclose(schedule.lambda_at(jnp.arange(5), 0.0, 0.0, T), 0.0)
+
+
+# ------------------------------------------------------------------ the training step
+@pytest.fixture(scope="module")
+def cart_run(cartpole):
+    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=4, num_particles=8), buffer_size=64,
+                            batch_size=4, total_steps=24, eval_every=12, eval_episodes=2,
+                            episode_length=10)
+    trainer = train.make_train(cartpole, cfg)
+    hp = train.make_hparams()
+    starts = evaluate.validation_starts(cartpole, cfg.eval_episodes)
+    fns = dict(init=jax.jit(trainer.init), step=jax.jit(trainer.train_step),
+               block=jax.jit(trainer.train_block))
+    return trainer, hp, starts, fns
+
+
+def test_train_step_targets_and_resets(cart_run):
+    trainer, hp, starts, fns = cart_run
+    state = fns["init"](jax.random.PRNGKey(0), hp)
+    s1, m1 = fns["step"](state, hp)
+    assert int(s1.buffer.size) == 0  # the first transition waits for V(s_1)
+    s2, m2 = fns["step"](s1, hp)
+    assert int(s2.buffer.size) == 1
+    # practical modification: y_0 = c_0 + gamma V(s_1)
+    want = float(m1.cost) + 0.99 * float(m2.value)
+    assert float(s2.buffer.data.target[0]) == pytest.approx(want, rel=1e-5)
+    np.testing.assert_allclose(s2.buffer.data.obs[0], trainer.env.observe(None, state.env_state))
+    for leaf in jax.tree.leaves((s2, m2)):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    s = s2
+    for _ in range(8):
+        s, m = fns["step"](s, hp)
+    # step 10 ended the first episode: new start, fresh warm start, last transition not stored
+    assert int(s.episode_step) == 0 and int(s.step) == 10
+    np.testing.assert_array_equal(s.env_state.qvel, 0.0)
+    np.testing.assert_array_equal(s.plan_state.mean, 0.0)
+    assert not bool(s.pending.valid) and int(s.buffer.size) == 9
+    assert float(m.loss) > 0  # the Q-net is being trained once a batch is in the buffer
+    assert 0.75 <= float(m.lambda_) < 1.0
+
+
+def test_second_call_compiles_nothing(cart_run):
+    trainer, hp, starts, fns = cart_run
+    block = fns["block"]
+    state = fns["init"](jax.random.PRNGKey(1), hp)
+    state, m = block(state, hp, starts)
+    n = block._cache_size()
+    other = train.make_hparams(lambda_0=0.9, lambda_final=0.8, bias=-0.3, temperature=0.2,
+                               learning_rate=3e-4)
+    state, m2 = block(state, other, starts)  # new floats, same program
+    assert block._cache_size() == n == 1
+    assert int(m2.step) == 24
+    assert m2.eval_reward.shape == (2,) and bool(jnp.all(jnp.isfinite(m2.eval_reward)))
+    assert float(m2.eval_lambda) == pytest.approx(0.8, rel=1e-5)
+
+
+def test_vmap_over_seeds_matches_single_runs(cart_run):
+    trainer, hp, starts, fns = cart_run
+    keys = jax.random.split(jax.random.PRNGKey(2), 2)
+    batched = jax.jit(jax.vmap(trainer.train_step, (0, None)))
+    s = jax.vmap(trainer.init, (0, None))(keys, hp)
+    sb, mb = batched(s, hp)
+    for i in range(2):
+        si, mi = fns["step"](jax.tree.map(lambda x: x[i], s), hp)
+        np.testing.assert_allclose(mb.value[i], mi.value, rtol=1e-4)
+        np.testing.assert_allclose(sb.env_state.qpos[i], si.env_state.qpos, rtol=1e-5, atol=1e-6)
+
+
+# ------------------------------------------------------------------ toy env: exact targets, learning
+def _toy(steps, **kw):
+    env = PointMass()
+    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=32), buffer_size=500,
+                            batch_size=32, total_steps=steps, eval_every=steps // 4,
+                            eval_episodes=8, episode_length=40, **kw)
+    hp = train.make_hparams(lambda_0=1.0, lambda_final=1.0, discount=0.9, temperature=0.05,
+                            variance=0.5, bias=-0.5)
+    return env, train.make_train(env, cfg), hp, evaluate.validation_starts(env, 8)
+
+
+def test_exact_targets_recompute_by_planning():
+    env, trainer, hp, starts = _toy(40, exact_targets=True)
+    step = jax.jit(trainer.train_step)
+    s = trainer.init(jax.random.PRNGKey(0), hp)
+    for _ in range(35):
+        s, m = step(s, hp)
+    assert int(s.buffer.size) == 35  # every transition is stored, episode ends included
+    np.testing.assert_allclose(s.buffer.data.next_state[0], s.buffer.data.obs[1], atol=1e-6)
+    assert float(m.loss) > 0 and np.isfinite(float(m.loss))
+
+
+def test_mpq_learns_to_beat_biased_mppi():
+    """A 2-step planner on a biased model is myopic; MPQ's learned terminal Q fixes that."""
+    env, trainer, hp, starts = _toy(2000)
+    _, metrics = jax.jit(jax.vmap(trainer.train, (0, None, None)))(
+        jax.random.split(jax.random.PRNGKey(0), 2), hp, starts)
+    final = np.asarray(metrics.eval_reward.mean(-1))[:, -1]
+    base = train.make_train(env, train.TrainConfig(mppi=trainer.config.mppi, use_q=False,
+                                                   eval_episodes=8, episode_length=40))
+    biased = float(jax.jit(base.evaluate)(jax.random.PRNGKey(1), None, 1.0, hp, starts).mean())
+    assert biased < -3.0  # the baseline really is poor here ...
+    assert np.all(final > biased + 0.5), (final, biased)  # ... and every MPQ seed beats it
+    first = np.asarray(metrics.train.loss)[:, 1]
+    last = np.asarray(metrics.train.loss)[:, -1]
+    assert np.all(last < 0.1 * first)  # the Q regression converges
