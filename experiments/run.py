@@ -260,6 +260,8 @@ def main(argv=None) -> int:
                 "final_mean": mean, "final_se": se, "best_mean": mean, "best_se": se,
                 "note": "no learning: evaluated once on the validation starts, drawn as a "
                         "dashed line", "planner_bias": float(biases[mi])}
+            if not args.no_progress:
+                print(f"{LABELS[m]}: validation reward {fmt(mean, se).strip()}", flush=True)
             for si, s in enumerate(seeds):
                 rows.append({"method": m, "seed": s, "env_step": 0, "reward": per_seed[si],
                              "lambda": 1.0, "q_loss": "", "ess": "", "train_cost": ""})
@@ -282,7 +284,8 @@ def main(argv=None) -> int:
             metrics = jax.device_get(metrics)
             history.append(metrics)
             latest = float(np.mean(metrics.eval_reward))
-            bar.set_postfix_str(f"val reward {latest:.1f}, λ {float(np.mean(metrics.eval_lambda)):.3f}")
+            bar.set_postfix_str(f"val reward {latest:.1f}, λ {float(np.mean(metrics.eval_lambda)):.3f}",
+                                refresh=False)
             bar.update(cfg.eval_every)
             if writer is not None:
                 step = int(np.max(metrics.step))

@@ -1,0 +1,72 @@
+"""experiments/run.py as a user meets it: --help, bad input (one line, exit 2), a tiny real run."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUN = os.path.join(ROOT, "experiments", "run.py")
+TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
+        "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
+        "--no-progress"]
+
+
+def run(*args, timeout=600):
+    env = dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
+        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
+    return subprocess.run([sys.executable, RUN, *args], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_help_explains_every_flag():
+    r = run("--help")
+    assert r.returncode == 0
+    for flag in ("--env", "--methods", "--steps", "--seeds", "--eval-every", "--eval-episodes",
+                 "--lambda", "--lambda-final", "--horizon", "--particles", "--bias", "--out",
+                 "--tensorboard", "--exact-targets"):
+        assert flag in r.stdout
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--env", "nope"], "valid names: cartpole"),
+    (["--methods", "mpq,ppq"], "ppq"),
+    (["--lambda", "1.5"], "--lambda must be in [0, 1]"),
+    (["--lambda", "0.5", "--lambda-final", "0.8"], "must be <= --lambda"),
+    (["--particles", "0"], "--particles must be >= 1"),
+    (["--horizon", "-3"], "--horizon must be >= 1"),
+    (["--steps", "1000", "--eval-every", "300"], "must divide --steps"),
+    (["--bias", "-1"], "--bias must be > -1"),
+    (["--no-such-flag"], "unrecognized arguments"),
+    (["--steps", "ten"], "invalid int value"),
+])
+def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
+    r = run(*args, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists() or not os.listdir(tmp_path / "o")
+
+
+def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "run"
+    r = run(*TINY, "--out", str(out), "--tensorboard")
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["methods"]) == {"mpq", "mppi-true", "mppi-biased"}
+    mpq = res["methods"]["mpq"]
+    assert len(mpq["per_seed_final"]) == 2 and mpq["curve_steps"] == [0, 4, 8]
+    assert res["config"]["horizon"] == 4 and res["versions"]["jax"]
+    assert res["timing"]["mpq_compile_s"] > 0 and res["timing"]["wall_s"] > 0
+    rows = (out / "curves.csv").read_text().splitlines()
+    assert rows[0].startswith("method,seed,env_step,reward,lambda")
+    assert len(rows) == 1 + 2 * 3 + 2 * 2  # mpq: 2 seeds x 3 validations; baselines: 2 x 2
+    assert (out / "curves.png").stat().st_size > 10_000
+    assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
+    assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout
+    before = (out / "results.json").read_text()
+    again = run(*TINY, "--out", str(out))
+    assert again.returncode == 2 and "refusing to overwrite" in again.stderr
+    assert (out / "results.json").read_text() == before
