@@ -269,18 +269,18 @@ def main(argv=None) -> int:
     if "mpq" in args.methods:
         trainer = train.make_train(env, cfg)
         init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
-        first_fn = jax.jit(jax.vmap(trainer.initial_validation, (0, None, None)))
-        block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None)), donate_argnums=0)
+        # One program for every block; do_train=False gives the validation at env step 0.
+        block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None, None)), donate_argnums=0)
         t0 = time.perf_counter()
         state = init_fn(keys, hp)
-        first_c = first_fn.lower(state, hp, starts).compile()
-        block_c = block_fn.lower(state, hp, starts).compile()
+        block_c = block_fn.lower(state, hp, starts, jnp.bool_(True)).compile()
         timing["mpq_compile_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        history = [jax.device_get(first_c(state, hp, starts))]
+        state, first = block_c(state, hp, starts, jnp.bool_(False))
+        history = [jax.device_get(first)]
         bar = progress(args.steps, args.no_progress)
         for _ in range(cfg.num_blocks):
-            state, metrics = block_c(state, hp, starts)
+            state, metrics = block_c(state, hp, starts, jnp.bool_(True))
             metrics = jax.device_get(metrics)
             history.append(metrics)
             latest = float(np.mean(metrics.eval_reward))

@@ -322,34 +322,39 @@ class Trainer:
             biased_model, starts, self.config.episode_length, self.q_fn(q_params))
         return result.reward
 
-    def train_block(self, state: TrainState, hparams: HParams,
-                    starts: Any) -> tuple[TrainState, BlockMetrics]:
-        """``eval_every`` training steps under ``lax.scan``, then one validation."""
-        state, metrics = jax.lax.scan(lambda s, _: self.train_step(s, hparams), state, None,
-                                      length=self.config.eval_every)
-        return state, self._validate(state, hparams, starts,
-                                     jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics))
+    def train_block(self, state: TrainState, hparams: HParams, starts: Any,
+                    do_train: Any = True) -> tuple[TrainState, BlockMetrics]:
+        """``eval_every`` training steps under ``lax.scan``, then one validation.
 
-    def _validate(self, state, hparams, starts, train_metrics):
+        ``do_train`` may be a traced boolean: False skips the training steps (the validation at env
+        step 0), so the step-0 validation and every later block are one compiled program.
+        """
+
+        def run(s):
+            s, metrics = jax.lax.scan(lambda c, _: self.train_step(c, hparams), s, None,
+                                      length=self.config.eval_every)
+            return s, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+
+        def skip(s):
+            return s, StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))
+
+        if isinstance(do_train, bool):
+            state, train_metrics = run(state) if do_train else skip(state)
+        else:
+            state, train_metrics = jax.lax.cond(do_train, run, skip, state)
         # The validation key comes from the run's stream but does not advance it, so a run's
         # training trajectory does not depend on how often it is validated.
-        k_eval = jax.random.fold_in(state.key, 1)
         lam = self.lambda_at(state.step, hparams)
-        reward = self.evaluate(k_eval, state.q.params, lam, hparams, starts)
-        return BlockMetrics(train_metrics, reward, lam, state.step)
-
-    def initial_validation(self, state: TrainState, hparams: HParams, starts: Any) -> BlockMetrics:
-        """The validation at env step 0 (before any learning)."""
-        zeros = StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))
-        return self._validate(state, hparams, starts, zeros)
+        reward = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
+                               starts)
+        return state, BlockMetrics(train_metrics, reward, lam, state.step)
 
     def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
         """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.
 
         Returns the final state and ``BlockMetrics`` with a leading axis of num_blocks + 1.
         """
-        state = self.init(key, hparams)
-        first = self.initial_validation(state, hparams, starts)
+        state, first = self.train_block(self.init(key, hparams), hparams, starts, do_train=False)
         state, rest = jax.lax.scan(lambda s, _: self.train_block(s, hparams, starts), state, None,
                                    length=self.config.num_blocks)
         return state, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)

@@ -77,11 +77,16 @@ def test_second_call_compiles_nothing(cart_run):
     trainer, hp, starts, fns = cart_run
     block = fns["block"]
     state = fns["init"](jax.random.PRNGKey(1), hp)
-    state, m = block(state, hp, starts)
+    same, m0 = block(state, hp, starts, jnp.bool_(False))  # the step-0 validation
+    assert int(m0.step) == 0 and float(m0.eval_lambda) == 1.0
+    for a, b in zip(jax.tree.leaves(same), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(a, b)  # no training happened
+    state, m = block(state, hp, starts, jnp.bool_(True))
+    assert int(m.step) == 12
     n = block._cache_size()
     other = train.make_hparams(lambda_0=0.9, lambda_final=0.8, bias=-0.3, temperature=0.2,
                                learning_rate=3e-4)
-    state, m2 = block(state, other, starts)  # new floats, same program
+    state, m2 = block(state, other, starts, jnp.bool_(True))  # new floats, same program
     assert block._cache_size() == n == 1
     assert int(m2.step) == 24
     assert m2.eval_reward.shape == (2,) and bool(jnp.all(jnp.isfinite(m2.eval_reward)))

@@ -1,0 +1,136 @@
+#!/usr/bin/env python
+"""One MPQ(λ) planning step against the bare MJX rollout of the same batch and C MuJoCo's floor.
+
+For each batch (seeds S x particles K x horizon H on cartpole) it times, side by side in one process:
+
+- ``mjx_rollout``: ``jit(vmap(scan(env.step)))`` over the S*K action sequences (physics + cost only);
+- ``mppi``: one planning step without Q (sampling, rollout, weights, mean update), vmapped over S;
+- ``mpq``: the same with the Q-network evaluated at every horizon step and the blended return;
+- ``c_rollout_1t`` / ``c_rollout_2t``: ``mujoco.rollout`` of the same S*K*H model steps, 1 and 2 threads.
+
+Compile time (lower + compile) is reported apart from the steady state (median of --repeats).
+Prints a table and writes JSON (--out).
+
+    python benchmarks/planner_step.py                      # S = 1, 3; K = 60; H = 32
+    python benchmarks/planner_step.py --seeds 1 3 8 --particles 60 240 --horizon 32
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+
+def timed(fn, args, repeats):
+    import jax
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(times)
+
+
+def c_floor(env, n_seq, horizon, nthread, repeats):
+    import mujoco
+    import numpy as np
+    from mujoco import rollout
+
+    m = env.mj_model
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    nstate = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state0 = np.zeros((n_seq, nstate))
+    mujoco.mj_getState(m, datas[0], state0[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state0[:] = state0[0]
+    ctrl = np.random.default_rng(0).uniform(-1, 1, (n_seq, horizon, m.nu))
+    times = []
+    with rollout.Rollout(nthread=nthread) as r:
+        r.rollout(m, datas, state0, ctrl)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r.rollout(m, datas, state0, ctrl)
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 3], help="seed batch sizes S")
+    p.add_argument("--particles", type=int, nargs="+", default=[60], help="particles K")
+    p.add_argument("--horizon", type=int, nargs="+", default=[32], help="horizons H")
+    p.add_argument("--repeats", type=int, default=30, help="timed repeats (median reported)")
+    p.add_argument("--out", default="benchmarks/results/planner_step.json", help="JSON output")
+    args = p.parse_args(argv)
+    if min(args.seeds + args.particles + args.horizon + [args.repeats]) < 1:
+        print("planner_step.py: error: sizes must be >= 1", file=sys.stderr)
+        return 2
+
+    import jax
+    import jax.numpy as jnp
+    import mpqjax.envs as envs
+    from mpqjax import mppi, q_network
+
+    env = envs.make("cartpole")
+    true_model, biased = env.make_models(env.nominal_model(), -0.5)
+    net = q_network.QNetwork()
+    q_params = net.init(jax.random.PRNGKey(0), jnp.zeros(4), jnp.zeros(1))
+    q_fn = lambda model, s, a: net.apply(q_params, env.observe(model, s), a)
+    rows = []
+    for S in args.seeds:
+        for K in args.particles:
+            for H in args.horizon:
+                cfg = mppi.MPPIConfig(horizon=H, num_particles=K, action_dim=1)
+                params = mppi.make_params(1, lambda_=0.9)
+                starts = jax.vmap(lambda k: env.reset(k, None))(jax.random.split(jax.random.PRNGKey(1), S))
+                plan_states = jax.vmap(lambda _: mppi.init(cfg))(jnp.arange(S))
+                keys = jax.random.split(jax.random.PRNGKey(2), S)
+                actions = jax.random.uniform(jax.random.PRNGKey(3), (S, K, H, 1), minval=-1, maxval=1)
+
+                def bare(states, acts):
+                    def one(s, a_seq):
+                        return jax.lax.scan(lambda c, a: env.step(biased, c, a), s, a_seq)[1]
+                    return jax.vmap(lambda s, a: jax.vmap(one, (None, 0))(s, a))(states, acts)
+
+                def plan(use_q):
+                    def f(ks, ps, states):
+                        return jax.vmap(lambda k, p_, s: mppi.plan(
+                            k, cfg, params, p_, biased, s, env.step, q_fn if use_q else None))(
+                                ks, ps, states)
+                    return f
+
+                row = {"seeds": S, "particles": K, "horizon": H, "model_steps": S * K * H}
+                for name, fn, a in (("mjx_rollout", bare, (starts, actions)),
+                                    ("mppi", plan(False), (keys, plan_states, starts)),
+                                    ("mpq", plan(True), (keys, plan_states, starts))):
+                    c, t = timed(fn, a, args.repeats)
+                    row[f"{name}_ms"] = 1e3 * t
+                    row[f"{name}_compile_s"] = c
+                for nt in (1, 2):
+                    row[f"c_rollout_{nt}t_ms"] = 1e3 * c_floor(env, S * K, H, nt, args.repeats)
+                row["mpq_over_rollout"] = row["mpq_ms"] / row["mjx_rollout_ms"]
+                row["mpq_over_c_1t"] = row["mpq_ms"] / row["c_rollout_1t_ms"]
+                rows.append(row)
+                print(f"S={S:2d} K={K:4d} H={H:3d}: rollout {row['mjx_rollout_ms']:7.2f} ms | "
+                      f"mppi {row['mppi_ms']:7.2f} | mpq {row['mpq_ms']:7.2f} "
+                      f"({row['mpq_over_rollout']:.2f}x rollout) | C 1t {row['c_rollout_1t_ms']:6.2f} "
+                      f"2t {row['c_rollout_2t_ms']:6.2f} ({row['mpq_over_c_1t']:.2f}x C 1t) | "
+                      f"compile mpq {row['mpq_compile_s']:.1f} s", flush=True)
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+                   "cpu_count": os.cpu_count(), "rows": rows}, f, indent=2)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
