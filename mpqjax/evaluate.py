@@ -33,20 +33,22 @@ class EvalResult(NamedTuple):
     cost: jax.Array
 
 
-def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
-                 true_model: Any, planner_model: Any, starts: Any, episode_length: int,
-                 q_fn: Optional[Callable] = None) -> EvalResult:
-    """Closed-loop episodes: plan on ``planner_model``, act on ``true_model``.
+# A controller for validation: (key, controller_state, env_state) -> (action, controller_state).
+Controller = Callable[[chex.PRNGKey, Any, Any], tuple[jax.Array, Any]]
+
+
+def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, episode_length: int,
+                   controller: Controller, controller_state: Any) -> EvalResult:
+    """Closed-loop episodes of any controller in the true world: the one validation code path.
 
     Args:
-      key: PRNG key, consumed (planner noise).
+      key: PRNG key, consumed (one stream per episode).
       env: the task.
-      config, params: planner settings; ``params.lambda_`` is used as is (frozen).
       true_model: the world the actions are executed in.
-      planner_model: the model MPPI plans on (biased, or the true one for MPPI-true).
       starts: start states, leaves [E, ...].
       episode_length: L steps per episode.
-      q_fn: learned value ``(model, s, a) -> q``, or None for plain MPPI.
+      controller: ``(key, c_state, s) -> (action [A], c_state)``.
+      controller_state: its initial state (shared by every episode), e.g. the planner's warm start.
     Returns:
       ``EvalResult`` with reward [E] and cost [E, L].
     """
@@ -54,14 +56,31 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
 
     def episode(k, s0):
         def body(carry, k_t):
-            s, plan_state = carry
-            action, plan_state, _ = mppi.plan(k_t, config, params, plan_state, planner_model, s,
-                                              env.step, q_fn)
+            s, c_state = carry
+            action, c_state = controller(k_t, c_state, s)
             s, cost = env.step(true_model, s, action)
-            return (s, plan_state), cost
+            return (s, c_state), cost
 
-        _, costs = jax.lax.scan(body, (s0, mppi.init(config)), jax.random.split(k, episode_length))
+        _, costs = jax.lax.scan(body, (s0, controller_state), jax.random.split(k, episode_length))
         return costs
 
     costs = jax.vmap(episode)(jax.random.split(key, num), starts)
     return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs)
+
+
+def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
+                 true_model: Any, planner_model: Any, starts: Any, episode_length: int,
+                 q_fn: Optional[Callable] = None) -> EvalResult:
+    """Closed-loop MPPI / MPQ(lambda) episodes: plan on ``planner_model``, act on ``true_model``.
+
+    ``params.lambda_`` is used as given (frozen during validation); ``q_fn`` None is plain MPPI.
+    Every episode starts from a zero warm start. See ``run_controller`` for the shapes.
+    """
+
+    def planner(k, plan_state, s):
+        action, plan_state, _ = mppi.plan(k, config, params, plan_state, planner_model, s,
+                                          env.step, q_fn)
+        return action, plan_state
+
+    return run_controller(key, env, true_model, starts, episode_length, planner,
+                          mppi.init(config))

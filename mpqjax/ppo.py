@@ -1,0 +1,169 @@
+"""Brax PPO as the model-free baseline, validated exactly like MPQ(lambda).
+
+PPO trains on the *true* world through ``mpqjax.brax_env.BraxEnv`` with
+``brax.training.agents.ppo.train``. After every ``eval_every`` env steps its deterministic policy is
+scored by ``mpqjax.evaluate.run_controller`` on the same fixed start states, episode length and
+reward as every other method. The paper reports PPO's "asymptotic performance", the mean of its
+last 10 validations, as a dashed line.
+
+Settings (paper appendix, where it speaks): policy network 2 x 64, value network 2 x 128; each PPO
+iteration collects as many samples as MPQ(lambda) collects between two validations (cartpole:
+4000 = 200 envs x 20-step unrolls; Brax needs ``batch_size * num_minibatches * unroll_length`` per
+iteration). The discount is the task's gamma (0.99) rather than Brax's default 0.9. Our episodes
+end only by a time limit; Brax's ``EpisodeWrapper`` marks that as truncation, which its GAE
+does not treat as termination. Everything else is Brax's default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mpqjax import brax_env
+from mpqjax import evaluate as evaluation
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Brax PPO settings we set; anything not listed is Brax's default."""
+
+    policy_hidden: tuple[int, ...] = (64, 64)
+    value_hidden: tuple[int, ...] = (128, 128)
+    num_envs: int = 200
+    unroll_length: int = 20
+    batch_size: int = 50
+    num_minibatches: int = 4
+    discount: float = 0.99
+    normalize_observations: bool = True
+    reward_scaling: float = 1.0
+    learning_rate: float = 1e-4
+    entropy_cost: float = 1e-4
+    num_updates_per_batch: int = 2
+
+    def __post_init__(self):
+        for name in ("num_envs", "unroll_length", "batch_size", "num_minibatches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ValueError("PPOConfig: batch_size * num_minibatches must be a multiple of "
+                             f"num_envs ({self.batch_size} * {self.num_minibatches} vs {self.num_envs})")
+
+    @property
+    def samples_per_iteration(self) -> int:
+        """Env steps collected per PPO iteration (one gradient phase)."""
+        return self.batch_size * self.num_minibatches * self.unroll_length
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["samples_per_iteration"] = self.samples_per_iteration
+        d["other_settings"] = "Brax 0.14.2 defaults"
+        return d
+
+
+class PPOResult(NamedTuple):
+    """steps: [V] env steps at each validation; reward: [V, E] validation episode rewards;
+    train_s: training wall time excluding validations and the first (compiling) epoch;
+    steps_per_s: env steps per second over that time; compile_s: the first epoch's wall time."""
+
+    steps: np.ndarray
+    reward: np.ndarray
+    train_s: float
+    steps_per_s: float
+    compile_s: float
+    params: Any
+
+
+def asymptotic(rewards_per_validation: np.ndarray, last: int = 10) -> float:
+    """The paper's PPO summary: mean validation reward of the last ``last`` validations."""
+    return float(np.mean(np.asarray(rewards_per_validation)[-last:]))
+
+
+def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every: int,
+          starts: Any, episode_length: int,
+          on_validation: Optional[Callable[[int, float], None]] = None) -> PPOResult:
+    """Trains PPO on the true world of ``env`` and validates it every ``eval_every`` env steps.
+
+    Args:
+      env: the task.
+      config: PPO settings.
+      seed: training seed.
+      num_timesteps: env steps to train for (a multiple of eval_every).
+      eval_every: env steps between validations (a multiple of samples_per_iteration).
+      starts: the fixed validation starts (leaves [E, ...]).
+      episode_length: steps per training and validation episode.
+      on_validation: called with (env_step, mean validation reward) after each validation.
+    """
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo_train
+
+    if eval_every % config.samples_per_iteration:
+        raise ValueError(f"eval_every ({eval_every}) must be a multiple of PPO's samples per "
+                         f"iteration ({config.samples_per_iteration})")
+    if num_timesteps % eval_every or num_timesteps < eval_every:
+        raise ValueError(f"num_timesteps ({num_timesteps}) must be a positive multiple of "
+                         f"eval_every ({eval_every})")
+    true_model = env.nominal_model()
+    network_factory = lambda *a, **kw: ppo_networks.make_ppo_networks(
+        *a, policy_hidden_layer_sizes=config.policy_hidden,
+        value_hidden_layer_sizes=config.value_hidden, **kw)
+
+    validate = {}
+    steps, rewards, epoch_times, val_times = [], [], [], []
+    clock = {"t": time.perf_counter()}
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 11)
+
+    def policy_params_fn(step, make_policy, params):
+        epoch_times.append(time.perf_counter() - clock["t"])
+        t0 = time.perf_counter()
+        if "fn" not in validate:
+            def run(k, p):
+                policy = make_policy(p, deterministic=True)
+
+                def controller(k_t, c_state, s):
+                    action, _ = policy(env.observe(true_model, s), k_t)
+                    return brax_env.to_env_action(env, action), c_state
+
+                return evaluation.run_controller(k, env, true_model, starts, episode_length,
+                                                 controller, ()).reward
+            validate["fn"] = jax.jit(run)
+        r = np.asarray(validate["fn"](jax.random.fold_in(key, step), params))
+        steps.append(int(step))
+        rewards.append(r)
+        validate["params"] = params
+        if on_validation is not None:
+            on_validation(int(step), float(r.mean()))
+        val_times.append(time.perf_counter() - t0)
+        clock["t"] = time.perf_counter()
+
+    ppo_train.train(
+        environment=brax_env.BraxEnv(env, true_model),
+        num_timesteps=num_timesteps,
+        num_evals=num_timesteps // eval_every + 1,
+        run_evals=False,
+        episode_length=episode_length,
+        num_envs=config.num_envs,
+        unroll_length=config.unroll_length,
+        batch_size=config.batch_size,
+        num_minibatches=config.num_minibatches,
+        discounting=config.discount,
+        normalize_observations=config.normalize_observations,
+        reward_scaling=config.reward_scaling,
+        learning_rate=config.learning_rate,
+        entropy_cost=config.entropy_cost,
+        num_updates_per_batch=config.num_updates_per_batch,
+        network_factory=network_factory,
+        seed=seed,
+        policy_params_fn=policy_params_fn,
+    )
+    # epoch_times[0] is the set-up before the first validation; [1] includes compiling the epoch.
+    compile_s = float(sum(epoch_times[:2]))
+    steady = epoch_times[2:]
+    train_s = float(sum(steady))
+    steps_per_s = (len(steady) * eval_every / train_s) if steady else float("nan")
+    return PPOResult(np.asarray(steps), np.stack(rewards), train_s, steps_per_s, compile_s,
+                     validate["params"])
