@@ -53,6 +53,8 @@ class TaskDefaults:
     total_steps: int
     eval_every: int
     eval_episodes: int
+    ppo_steps: int
+    ppo_eval_every: int
 
 
 class Env(abc.ABC):

@@ -21,8 +21,9 @@ import platform
 import sys
 import time
 
-METHODS = ("mpq", "mppi-true", "mppi-biased")
-LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)"}
+METHODS = ("mpq", "mppi-true", "mppi-biased", "ppo")
+LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
+          "ppo": "PPO (true world)"}
 
 
 class UsageError(Exception):
@@ -74,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
                         "(slow) instead of storing the planner's value (the paper's practical variant)")
+    p.add_argument("--ppo-steps", type=int, default=None,
+                   help="PPO env steps per seed (its own budget; a multiple of --ppo-eval-every) "
+                        "[task default]")
+    p.add_argument("--ppo-eval-every", type=int, default=None,
+                   help="PPO env steps between validations (a multiple of 4000, PPO's samples per "
+                        "iteration) [task default]")
     p.add_argument("--out", default=None,
                    help="output folder; must not exist or be empty [default: runs/<env>-<time>]")
     p.add_argument("--tensorboard", action="store_true",
@@ -115,12 +122,24 @@ def resolve(args, env):
     args.bias = pick(args.bias, d.bias)
     args.batch_size = pick(args.batch_size, d.batch_size)
     args.buffer_size = pick(args.buffer_size, d.buffer_size)
+    args.ppo_steps = pick(args.ppo_steps, d.ppo_steps)
+    args.ppo_eval_every = pick(args.ppo_eval_every, d.ppo_eval_every)
     for name in ("steps", "seeds", "eval_every", "eval_episodes", "episode_length", "horizon",
-                 "particles", "iterations", "batch_size", "buffer_size", "updates_per_step"):
+                 "particles", "iterations", "batch_size", "buffer_size", "updates_per_step",
+                 "ppo_steps", "ppo_eval_every"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.steps % args.eval_every:
         raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")
+    if "ppo" in args.methods:
+        from mpqjax.ppo import PPOConfig
+        per_iter = PPOConfig().samples_per_iteration
+        if args.ppo_eval_every % per_iter:
+            raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must be a multiple of "
+                             f"{per_iter} (PPO's samples per iteration)")
+        if args.ppo_steps % args.ppo_eval_every:
+            raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must divide --ppo-steps "
+                             f"({args.ppo_steps})")
     if not 0.0 <= args.lambda_0 <= 1.0:
         raise UsageError(f"--lambda must be in [0, 1], got {args.lambda_0}")
     if not 0.0 <= args.lambda_final <= 1.0:
@@ -185,6 +204,10 @@ def main(argv=None) -> int:
         return 2
 
     # Heavy imports only after the cheap checks, so bad input answers at once.
+    # XLA:CPU logs a false "machine feature not supported" error for every program it loads
+    # from the persistent cache (its own tuning flags, e.g. +prefer-no-gather, are not host
+    # features); silence XLA's C++ log unless the user asks for it. Python errors still raise.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     import jax
     cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -216,114 +239,198 @@ def main(argv=None) -> int:
         lambda_0=args.lambda_0, lambda_final=args.lambda_final, discount=args.discount,
         temperature=args.temperature, variance=args.variance, step_size=d.step_size,
         filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias)
-    seeds = list(range(args.seed, args.seed + args.seeds))
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
-    starts = evaluate.validation_starts(env, args.eval_episodes)
+    ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=list(range(args.seed, args.seed + args.seeds)),
+               starts=evaluate.validation_starts(env, args.eval_episodes), rows=[], timing={},
+               writer=None)
+    ctx["keys"] = jax.vmap(jax.random.PRNGKey)(jnp.asarray(ctx["seeds"]))
 
-    config = {k: v for k, v in vars(args).items()}
+    config = dict(vars(args))
     config.update(out=out, validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
                   filter_coeffs=list(d.filter_coeffs), q_hidden=list(cfg.q_hidden),
                   value_mode=plan_cfg.value_mode,
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
     results = {"env": args.env, "config": config, "versions": versions(), "machine": machine(jax),
                "methods": {}}
-    rows = []
-    timing = {}
     t_start = time.perf_counter()
-    writer = None
     if args.tensorboard:
         from tensorboardX import SummaryWriter
-        writer = SummaryWriter(os.path.join(out, "tensorboard"))
+        ctx["writer"] = SummaryWriter(os.path.join(out, "tensorboard"))
 
-    baselines = [m for m in args.methods if m != "mpq"]
+    baselines = [m for m in args.methods if m.startswith("mppi")]
     if baselines:
-        # Both MPPI baselines are one program: the same planner without Q, vmapped over the
-        # planner's bias factor (0 = the true model) and the seeds.
-        base = train.make_train(env, dataclasses_replace(cfg, use_q=False))
-        biases = jnp.asarray([0.0 if m == "mppi-true" else args.bias for m in baselines])
-        hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
-        ones = jnp.ones((), jnp.float32)
-        fn = jax.vmap(jax.vmap(lambda k, h: base.evaluate(k, None, ones, h, starts), (0, None)),
-                      (None, 0))
-        eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
-        t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
-        timing["mppi_compile_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rewards = np.asarray(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
-        timing["mppi_run_s"] = time.perf_counter() - t0
-        for mi, m in enumerate(baselines):
-            per_seed = rewards[mi].mean(axis=-1).tolist()
-            mean, se = mean_se(per_seed)
-            results["methods"][m] = {
-                "label": LABELS[m], "per_seed_final": per_seed, "per_seed_best": per_seed,
-                "final_mean": mean, "final_se": se, "best_mean": mean, "best_se": se,
-                "note": "no learning: evaluated once on the validation starts, drawn as a "
-                        "dashed line", "planner_bias": float(biases[mi])}
-            if not args.no_progress:
-                print(f"{LABELS[m]}: validation reward {fmt(mean, se).strip()}", flush=True)
-            for si, s in enumerate(seeds):
-                rows.append({"method": m, "seed": s, "env_step": 0, "reward": per_seed[si],
-                             "lambda": 1.0, "q_loss": "", "ess": "", "train_cost": ""})
-
+        results["methods"].update(run_mppi(ctx, baselines))
     if "mpq" in args.methods:
-        trainer = train.make_train(env, cfg)
-        init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
-        # One program for every block; do_train=False gives the validation at env step 0.
-        block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None, None)), donate_argnums=0)
-        t0 = time.perf_counter()
-        state = init_fn(keys, hp)
-        block_c = block_fn.lower(state, hp, starts, jnp.bool_(True)).compile()
-        timing["mpq_compile_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        state, first = block_c(state, hp, starts, jnp.bool_(False))
-        history = [jax.device_get(first)]
-        bar = progress(args.steps, args.no_progress)
-        for _ in range(cfg.num_blocks):
-            state, metrics = block_c(state, hp, starts, jnp.bool_(True))
-            metrics = jax.device_get(metrics)
-            history.append(metrics)
-            latest = float(np.mean(metrics.eval_reward))
-            bar.set_postfix_str(f"val reward {latest:.1f}, λ {float(np.mean(metrics.eval_lambda)):.3f}",
-                                refresh=False)
-            bar.update(cfg.eval_every)
-            if writer is not None:
-                step = int(np.max(metrics.step))
-                writer.add_scalar("mpq/val_reward_mean", latest, step)
-                writer.add_scalar("mpq/lambda", float(np.mean(metrics.eval_lambda)), step)
-                writer.add_scalar("mpq/q_loss", float(np.mean(metrics.train.loss)), step)
-        bar.close()
-        timing["mpq_run_s"] = time.perf_counter() - t0
-        per_val = np.stack([h.eval_reward.mean(axis=-1) for h in history], axis=1)  # [S, V]
-        steps_axis = [int(np.max(h.step)) for h in history]
-        final, best = per_val[:, -1].tolist(), per_val.max(axis=1).tolist()
-        fm, fs = mean_se(final)
-        bm, bs = mean_se(best)
-        results["methods"]["mpq"] = {
-            "label": LABELS["mpq"], "per_seed_final": final, "per_seed_best": best,
-            "final_mean": fm, "final_se": fs, "best_mean": bm, "best_se": bs,
-            "curve_steps": steps_axis, "curve_mean": per_val.mean(axis=0).tolist()}
-        for vi, h in enumerate(history):
-            for si, s in enumerate(seeds):
-                rows.append({"method": "mpq", "seed": s, "env_step": steps_axis[vi],
-                             "reward": float(per_val[si, vi]), "lambda": float(h.eval_lambda[si]),
-                             "q_loss": float(h.train.loss[si]), "ess": float(h.train.ess[si]),
-                             "train_cost": float(h.train.cost[si])})
-    if writer is not None:
-        writer.close()
+        results["methods"]["mpq"] = run_mpq(ctx)
+    if "ppo" in args.methods:
+        results["methods"]["ppo"] = run_ppo(ctx)
+    if ctx["writer"] is not None:
+        ctx["writer"].close()
+    if "mppi-true" in results["methods"]:
+        results["sample_efficiency"] = sample_efficiency(results["methods"], ctx["rows"])
 
-    timing["wall_s"] = time.perf_counter() - t_start
-    results["timing"] = timing
+    ctx["timing"]["wall_s"] = time.perf_counter() - t_start
+    results["timing"] = ctx["timing"]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["method", "seed", "env_step", "reward", "lambda", "q_loss",
-                                        "ess", "train_cost"])
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, restval="")
     w.writeheader()
-    w.writerows(rows)
+    w.writerows(ctx["rows"])
     write_atomic(os.path.join(out, "curves.csv"), buf.getvalue())
     write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
-    plot(results, os.path.join(out, "curves.png"), args)
+    plot(results, ctx["rows"], os.path.join(out, "curves.png"), args)
     print_table(results, out)
     return 0
+
+
+CSV_FIELDS = ["method", "seed", "env_step", "reward", "lambda", "q_loss", "ess", "train_cost"]
+
+
+def summarize(label, per_val, steps, **extra):
+    """Per-seed curves [S, V] -> the results.json entry of one method."""
+    import numpy as np
+    per_val = np.asarray(per_val)
+    final, best = per_val[:, -1].tolist(), per_val.max(axis=1).tolist()
+    fm, fs = mean_se(final)
+    bm, bs = mean_se(best)
+    return {"label": label, "per_seed_final": final, "per_seed_best": best, "final_mean": fm,
+            "final_se": fs, "best_mean": bm, "best_se": bs, "curve_steps": list(steps),
+            "curve_mean": per_val.mean(axis=0).tolist(), **extra}
+
+
+def run_mppi(ctx, baselines):
+    """Both MPPI baselines as one program: the planner without Q, vmapped over the planner's
+    bias factor (0 = the true model) and the seeds. They do not learn: one validation each."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mpqjax import train
+
+    args, hp, starts = ctx["args"], ctx["hp"], ctx["starts"]
+    base = train.make_train(ctx["env"], dataclasses_replace(ctx["cfg"], use_q=False))
+    biases = jnp.asarray([0.0 if m == "mppi-true" else args.bias for m in baselines])
+    hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
+    ones = jnp.ones((), jnp.float32)
+    fn = jax.vmap(jax.vmap(lambda k, h: base.evaluate(k, None, ones, h, starts), (0, None)),
+                  (None, 0))
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(ctx["keys"])
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
+    ctx["timing"]["mppi_compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rewards = np.asarray(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
+    ctx["timing"]["mppi_run_s"] = time.perf_counter() - t0
+    out = {}
+    for mi, m in enumerate(baselines):
+        per_seed = rewards[mi].mean(axis=-1)
+        out[m] = summarize(LABELS[m], per_seed[:, None], [0], planner_bias=float(biases[mi]),
+                           note="no learning: validated once per seed, drawn as a dashed line")
+        if not args.no_progress:
+            print(f"{LABELS[m]}: validation reward {fmt(out[m]['final_mean'], out[m]['final_se']).strip()}",
+                  flush=True)
+        for si, s in enumerate(ctx["seeds"]):
+            ctx["rows"].append({"method": m, "seed": s, "env_step": 0,
+                                "reward": float(per_seed[si]), "lambda": 1.0})
+    return out
+
+
+def run_mpq(ctx):
+    """MPQ(λ): every seed in one batch; one compiled block program, a Python loop for progress."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mpqjax import train
+
+    args, cfg, hp, starts, writer = ctx["args"], ctx["cfg"], ctx["hp"], ctx["starts"], ctx["writer"]
+    trainer = train.make_train(ctx["env"], cfg)
+    init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
+    # One program for every block; do_train=False gives the validation at env step 0.
+    block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None, None)), donate_argnums=0)
+    t0 = time.perf_counter()
+    state = init_fn(ctx["keys"], hp)
+    block_c = block_fn.lower(state, hp, starts, jnp.bool_(True)).compile()
+    ctx["timing"]["mpq_compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, first = block_c(state, hp, starts, jnp.bool_(False))
+    history = [jax.device_get(first)]
+    bar = progress(args.steps, args.no_progress, "MPQ(λ)")
+    for _ in range(cfg.num_blocks):
+        state, metrics = block_c(state, hp, starts, jnp.bool_(True))
+        metrics = jax.device_get(metrics)
+        history.append(metrics)
+        latest = float(np.mean(metrics.eval_reward))
+        lam = float(np.mean(metrics.eval_lambda))
+        bar.set_postfix_str(f"val reward {latest:.1f}, λ {lam:.3f}", refresh=False)
+        bar.update(cfg.eval_every)
+        if writer is not None:
+            step = int(np.max(metrics.step))
+            writer.add_scalar("mpq/val_reward_mean", latest, step)
+            writer.add_scalar("mpq/lambda", lam, step)
+            writer.add_scalar("mpq/q_loss", float(np.mean(metrics.train.loss)), step)
+    bar.close()
+    ctx["timing"]["mpq_run_s"] = time.perf_counter() - t0
+    per_val = np.stack([h.eval_reward.mean(axis=-1) for h in history], axis=1)  # [S, V]
+    steps = [int(np.max(h.step)) for h in history]
+    for vi, h in enumerate(history):
+        for si, s in enumerate(ctx["seeds"]):
+            ctx["rows"].append({"method": "mpq", "seed": s, "env_step": steps[vi],
+                                "reward": float(per_val[si, vi]), "lambda": float(h.eval_lambda[si]),
+                                "q_loss": float(h.train.loss[si]), "ess": float(h.train.ess[si]),
+                                "train_cost": float(h.train.cost[si])})
+    return summarize(LABELS["mpq"], per_val, steps)
+
+
+def run_ppo(ctx):
+    """Brax PPO on the true world, one seed after another, validated on the same starts."""
+    import numpy as np
+    from mpqjax import ppo
+
+    args, env, writer = ctx["args"], ctx["env"], ctx["writer"]
+    config = ppo.PPOConfig()
+    bar = progress(args.ppo_steps * len(ctx["seeds"]), args.no_progress, "PPO")
+    curves, steps, rates, compile_s = [], None, [], []
+    for s in ctx["seeds"]:
+        done = {"step": 0}
+
+        def on_validation(step, reward, s=s, done=done):
+            bar.set_postfix_str(f"seed {s}, val reward {reward:.1f}", refresh=False)
+            bar.update(step - done["step"])
+            done["step"] = step
+            if writer is not None:
+                writer.add_scalar(f"ppo/val_reward_seed{s}", reward, step)
+
+        res = ppo.train(env, config, s, args.ppo_steps, args.ppo_eval_every, ctx["starts"],
+                        args.episode_length, on_validation)
+        curves.append(res.reward.mean(axis=-1))
+        steps = res.steps.tolist()
+        rates.append(res.steps_per_s)
+        compile_s.append(res.compile_s)
+        for vi, st in enumerate(steps):
+            ctx["rows"].append({"method": "ppo", "seed": s, "env_step": st,
+                                "reward": float(curves[-1][vi])})
+    bar.close()
+    per_val = np.stack(curves)
+    asym = [ppo.asymptotic(c) for c in per_val]
+    am, ase = mean_se(asym)
+    ctx["timing"]["ppo_compile_s"] = float(np.mean(compile_s))
+    return summarize(LABELS["ppo"], per_val, steps, per_seed_asymptotic=asym,
+                     asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
+                     steps_per_s=float(np.mean(rates)), settings=config.as_dict(),
+                     note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
+
+
+def sample_efficiency(methods, rows):
+    """Env steps each learning method needs until its seed-mean validation reward first comes
+    within 10% of true-model MPPI's (reward >= R_true - 0.1 |R_true|), or "not reached"."""
+    ref = methods["mppi-true"]["final_mean"]
+    threshold = ref - 0.1 * abs(ref)
+    out = {"reference": "mppi-true", "reference_reward": ref, "threshold": threshold,
+           "rule": "first validation whose mean over seeds >= R_true - 0.1 |R_true|"}
+    for m in ("mpq", "ppo"):
+        if m not in methods:
+            continue
+        hit = [st for st, r in zip(methods[m]["curve_steps"], methods[m]["curve_mean"])
+               if r >= threshold]
+        out[m] = hit[0] if hit else "not reached"
+    return out
 
 
 def dataclasses_replace(obj, **kw):
@@ -331,9 +438,9 @@ def dataclasses_replace(obj, **kw):
     return dataclasses.replace(obj, **kw)
 
 
-def progress(total, disabled):
+def progress(total, disabled, desc):
     from tqdm import tqdm
-    return tqdm(total=total, unit="step", desc="MPQ(λ)", disable=disabled, dynamic_ncols=True,
+    return tqdm(total=total, unit="step", desc=desc, disable=disabled, dynamic_ncols=True,
                 smoothing=0.3)
 
 
@@ -357,39 +464,51 @@ def machine(jax):
             "devices": [str(d) for d in jax.devices()]}
 
 
-def plot(results, path, args):
+def _seed_curves(rows, method):
+    import numpy as np
+    per_seed = {}
+    for r in rows:
+        if r["method"] == method:
+            per_seed.setdefault(r["seed"], []).append(r["reward"])
+    return np.array(list(per_seed.values()))  # [S, V]
+
+
+def _band(ax, x, y, color, label, **kw):
+    import numpy as np
+    mean = y.mean(axis=0)
+    ax.plot(x, mean, color=color, lw=2, label=label, **kw)
+    if y.shape[0] > 1:
+        se = y.std(axis=0, ddof=1) / np.sqrt(y.shape[0])
+        ax.fill_between(x, mean - se, mean + se, color=color, alpha=0.25, lw=0)
+
+
+def plot(results, rows, path, args):
+    """Left: the paper's Fig. 2 layout (MPQ(λ) over its training steps, MPPI and PPO's
+    asymptote dashed). Right, when PPO ran: every learning curve on one log env-step axis."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     methods = results["methods"]
-    styles = {"mppi-true": ("tab:green", "--"), "mppi-biased": ("tab:red", "--")}
-    x_max = args.steps
+    has_ppo = "ppo" in methods
+    fig, axes = plt.subplots(1, 2 if has_ppo else 1, figsize=(13 if has_ppo else 7, 4.5), dpi=120,
+                             squeeze=False)
+    ax = axes[0, 0]
     if "mpq" in methods:
-        r = methods["mpq"]
-        seeds_curves = {}
-        with open(os.path.join(os.path.dirname(path), "curves.csv")) as f:
-            for row in csv.DictReader(f):
-                if row["method"] == "mpq":
-                    seeds_curves.setdefault(row["seed"], []).append(float(row["reward"]))
-        y = np.array(list(seeds_curves.values()))  # [S, V]
-        x = np.array(r["curve_steps"])
-        mean = y.mean(axis=0)
-        ax.plot(x, mean, color="tab:blue", lw=2,
-                label=f"MPQ(λ), λ {args.lambda_0:g}→{args.lambda_final:g}")
-        if y.shape[0] > 1:
-            se = y.std(axis=0, ddof=1) / np.sqrt(y.shape[0])
-            ax.fill_between(x, mean - se, mean + se, color="tab:blue", alpha=0.25, lw=0)
-    for m, (color, ls) in styles.items():
+        _band(ax, np.array(methods["mpq"]["curve_steps"]), _seed_curves(rows, "mpq"), "tab:blue",
+              f"MPQ(λ), λ {args.lambda_0:g}→{args.lambda_final:g}")
+    dashed = {"mppi-true": ("tab:green", "final"), "mppi-biased": ("tab:red", "final"),
+              "ppo": ("tab:purple", "asymptotic")}
+    for m, (color, key) in dashed.items():
         if m in methods:
             r = methods[m]
-            ax.axhline(r["final_mean"], color=color, ls=ls, lw=1.6, label=r["label"])
-            if r["final_se"]:
-                ax.axhspan(r["final_mean"] - r["final_se"], r["final_mean"] + r["final_se"],
-                           color=color, alpha=0.12, lw=0)
-    ax.set_xlim(0, x_max)
+            mean, se = r[f"{key}_mean"], r[f"{key}_se"]
+            label = r["label"] + (" asymptote" if key == "asymptotic" else "")
+            ax.axhline(mean, color=color, ls="--", lw=1.6, label=label)
+            if se:
+                ax.axhspan(mean - se, mean + se, color=color, alpha=0.12, lw=0)
+    ax.set_xlim(0, args.steps)
     ax.set_xlabel("training steps (real env steps)")
     ax.set_ylabel(f"average validation reward ({args.eval_episodes} episodes)")
     n = args.seeds
@@ -397,6 +516,25 @@ def plot(results, path, args):
                  f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=9)
+    if has_ppo:
+        ax2 = axes[0, 1]
+        y_ppo = _seed_curves(rows, "ppo")
+        _band(ax2, np.maximum(np.array(methods["ppo"]["curve_steps"]), 1), y_ppo, "tab:purple",
+              methods["ppo"]["label"])
+        if "mpq" in methods:
+            _band(ax2, np.maximum(np.array(methods["mpq"]["curve_steps"]), 1),
+                  _seed_curves(rows, "mpq"), "tab:blue", "MPQ(λ)")
+        for m in ("mppi-true", "mppi-biased"):
+            if m in methods:
+                ax2.axhline(methods[m]["final_mean"], color=dashed[m][0], ls="--", lw=1.4,
+                            label=methods[m]["label"])
+        ax2.set_xscale("log")
+        lo = np.percentile(np.concatenate([c[m]["curve_mean"] for c in [methods] for m in c]), 5)
+        ax2.set_ylim(bottom=min(lo, ax.get_ylim()[0]), top=ax.get_ylim()[1])
+        ax2.set_xlabel("env steps (log scale)")
+        ax2.set_title("sample efficiency: learning curves on one env-step axis", fontsize=10)
+        ax2.grid(alpha=0.3, which="both")
+        ax2.legend(loc="lower right", fontsize=9)
     fig.tight_layout()
     tmp = path + ".tmp.png"
     fig.savefig(tmp)
@@ -406,15 +544,23 @@ def plot(results, path, args):
 
 def print_table(results, out):
     print()
-    print(f"{'method':<22}{'final reward':>20}{'best reward':>20}")
+    print(f"{'method':<22}{'final reward':>20}{'best reward':>20}{'asymptotic':>20}")
     for m, r in results["methods"].items():
+        asym = fmt(r["asymptotic_mean"], r["asymptotic_se"]) if "asymptotic_mean" in r else ""
         print(f"{r['label']:<22}{fmt(r['final_mean'], r['final_se']):>20}"
-              f"{fmt(r['best_mean'], r['best_se']):>20}")
+              f"{fmt(r['best_mean'], r['best_se']):>20}{asym:>20}")
+    if "sample_efficiency" in results:
+        se = results["sample_efficiency"]
+        parts = [f"{m}: {se[m]}" for m in ("mpq", "ppo") if m in se]
+        if parts:
+            print(f"env steps to within 10% of MPPI-true ({se['threshold']:.1f}): " + ", ".join(parts))
     t = results["timing"]
     parts = [f"wall {t['wall_s']:.1f} s"]
-    for k in ("mpq_compile_s", "mpq_run_s", "mppi_compile_s", "mppi_run_s"):
+    for k in ("mpq_compile_s", "mpq_run_s", "mppi_compile_s", "mppi_run_s", "ppo_compile_s"):
         if k in t:
             parts.append(f"{k[:-2].replace('_', ' ')} {t[k]:.1f} s")
+    if "ppo" in results["methods"]:
+        parts.append(f"ppo {results['methods']['ppo']['steps_per_s']:.0f} env steps/s")
     print("; ".join(parts))
     print(f"results in {out}/ (results.json, curves.csv, curves.png)")
 

@@ -11,7 +11,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = os.path.join(ROOT, "experiments", "run.py")
 TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-        "--no-progress"]
+        "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--no-progress"]
 
 
 def run(*args, timeout=600):
@@ -39,6 +39,8 @@ def test_help_explains_every_flag():
     (["--horizon", "-3"], "--horizon must be >= 1"),
     (["--steps", "1000", "--eval-every", "300"], "must divide --steps"),
     (["--bias", "-1"], "--bias must be > -1"),
+    (["--ppo-eval-every", "5000"], "multiple of 4000"),
+    (["--ppo-steps", "10000", "--ppo-eval-every", "4000"], "must divide --ppo-steps"),
     (["--no-such-flag"], "unrecognized arguments"),
     (["--steps", "ten"], "invalid int value"),
 ])
@@ -55,14 +57,21 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     r = run(*TINY, "--out", str(out), "--tensorboard")
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())
-    assert set(res["methods"]) == {"mpq", "mppi-true", "mppi-biased"}
+    assert set(res["methods"]) == {"mpq", "mppi-true", "mppi-biased", "ppo"}
+    p = res["methods"]["ppo"]
+    assert p["curve_steps"] == [0, 4000, 8000] and p["env_steps"] == 8000
+    assert p["steps_per_s"] > 0 and p["settings"]["policy_hidden"] == [64, 64]
+    assert len(p["per_seed_asymptotic"]) == 2
+    assert res["sample_efficiency"]["reference"] == "mppi-true"
+    assert set(res["sample_efficiency"]) >= {"mpq", "ppo", "threshold"}
     mpq = res["methods"]["mpq"]
     assert len(mpq["per_seed_final"]) == 2 and mpq["curve_steps"] == [0, 4, 8]
     assert res["config"]["horizon"] == 4 and res["versions"]["jax"]
     assert res["timing"]["mpq_compile_s"] > 0 and res["timing"]["wall_s"] > 0
     rows = (out / "curves.csv").read_text().splitlines()
     assert rows[0].startswith("method,seed,env_step,reward,lambda")
-    assert len(rows) == 1 + 2 * 3 + 2 * 2  # mpq: 2 seeds x 3 validations; baselines: 2 x 2
+    # mpq and ppo: 2 seeds x 3 validations each; the two MPPI baselines: 2 seeds x 1
+    assert len(rows) == 1 + 2 * 3 + 2 * 3 + 2 * 2
     assert (out / "curves.png").stat().st_size > 10_000
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
     assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout

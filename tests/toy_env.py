@@ -28,7 +28,8 @@ class PointMass(Env):
     defaults = TaskDefaults(
         horizon=2, particles=32, variance=0.5, temperature=0.05, filter_coeffs=(1.0, 0.0, 0.0),
         step_size=1.0, discount=0.9, buffer_size=500, batch_size=32, bias=-0.5, lambda_0=1.0,
-        lambda_final=1.0, total_steps=2000, eval_every=1000, eval_episodes=8)
+        lambda_final=1.0, total_steps=2000, eval_every=1000, eval_episodes=8,
+        ppo_steps=8000, ppo_eval_every=4000)
     dt = 0.1
 
     def nominal_model(self):
