@@ -21,6 +21,12 @@ import platform
 import sys
 import time
 
+# XLA:CPU logs a false "machine feature not supported" error for every program it loads from the
+# persistent cache (its own tuning flags, e.g. +prefer-no-gather, are not host features); silence
+# XLA's C++ log unless the user sets TF_CPP_MIN_LOG_LEVEL. Python errors still raise. This must
+# happen before anything imports jax.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
 METHODS = ("mpq", "mppi-true", "mppi-biased", "ppo")
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
@@ -35,13 +41,22 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a default only where the flag has a fixed one (task defaults say [task: ...])."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="run.py",
         description="MPQ(λ) against MPPI with the true and the biased model, on the paper's "
                     "validation protocol (fixed start states shared by every method). Defaults "
                     "not given below come from the task (the paper's tables).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Help)
     p.add_argument("--env", default="cartpole", help="task name (see mpqjax.envs.names())")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))
@@ -83,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "iteration) [task default]")
     p.add_argument("--out", default=None,
                    help="output folder; must not exist or be empty [default: runs/<env>-<time>]")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="continue the interrupted run in DIR from its last checkpoint (taken at "
+                        "every validation), with that run's own settings; no other flags but "
+                        "--no-progress")
     p.add_argument("--tensorboard", action="store_true",
                    help="also write TensorBoard event files to OUT/tensorboard")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
@@ -91,7 +110,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv):
     """Parses and checks everything that does not need JAX; raises UsageError."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume is not None:
+        others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in
+                  ("--resume", "--no-progress")]
+        if others:
+            raise UsageError(f"--resume uses the run's own settings; drop {' '.join(others)}")
+        if not os.path.isdir(args.resume):
+            raise UsageError(f"--resume {args.resume}: no such folder")
+        return args
     import mpqjax.envs as envs  # light: does not build any model
 
     if args.env not in envs.names():
@@ -197,32 +225,33 @@ def fmt(mean, se):
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        args = parse_args(sys.argv[1:] if argv is None else argv)
+        args = parse_args(argv)
     except UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2
 
     # Heavy imports only after the cheap checks, so bad input answers at once.
-    # XLA:CPU logs a false "machine feature not supported" error for every program it loads
-    # from the persistent cache (its own tuning flags, e.g. +prefer-no-gather, are not host
-    # features); silence XLA's C++ log unless the user asks for it. Python errors still raise.
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     import jax
     cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     import jax.numpy as jnp
-    import numpy as np
 
-    import mpqjax
     import mpqjax.envs as envs
-    from mpqjax import evaluate, mppi, train
+    from mpqjax import checkpoint, evaluate, mppi, train
 
-    env = envs.make(args.env)
     try:
-        resolve(args, env)
-        out = prepare_out(args.out, args.env)
+        if args.resume:
+            args, prog, out = load_resume(args)
+            env = envs.make(args.env)
+        else:
+            env = envs.make(args.env)
+            resolve(args, env)
+            out = prepare_out(args.out, args.env)
+            prog = {"format": 1, "args": dict(vars(args), out=out), "methods": {}, "rows": [],
+                    "timing": {}, "mpq_history": [], "ppo_done": {}, "ckpt": 0}
     except UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2
@@ -239,55 +268,155 @@ def main(argv=None) -> int:
         lambda_0=args.lambda_0, lambda_final=args.lambda_final, discount=args.discount,
         temperature=args.temperature, variance=args.variance, step_size=d.step_size,
         filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias)
-    ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=list(range(args.seed, args.seed + args.seeds)),
-               starts=evaluate.validation_starts(env, args.eval_episodes), rows=[], timing={},
-               writer=None)
-    ctx["keys"] = jax.vmap(jax.random.PRNGKey)(jnp.asarray(ctx["seeds"]))
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=seeds, out=out, prog=prog,
+               starts=evaluate.validation_starts(env, args.eval_episodes), writer=None,
+               keys=jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)), stop=None,
+               ckpt_dir=os.path.join(out, "checkpoints"), checkpoint=checkpoint)
+    install_signal_handlers(ctx)
+    # Wall time adds up over resumed sessions: this session's time plus what earlier ones saved.
+    ctx["clock"] = (time.perf_counter(), prog["timing"].get("wall_s", 0.0))
+    if args.tensorboard:
+        from tensorboardX import SummaryWriter
+        ctx["writer"] = SummaryWriter(os.path.join(out, "tensorboard"))
+    try:
+        baselines = [m for m in args.methods if m.startswith("mppi") and m not in prog["methods"]]
+        if baselines:
+            prog["methods"].update(run_mppi(ctx, baselines))
+            save_progress(ctx)
+        if "mpq" in args.methods and "mpq" not in prog["methods"]:
+            prog["methods"]["mpq"] = run_mpq(ctx)
+            save_progress(ctx)
+        if "ppo" in args.methods:
+            prog["methods"]["ppo"] = run_ppo(ctx)
+    except Stop as e:
+        print(f"run.py: {e}", file=sys.stderr)
+        return e.code
+    finally:
+        if ctx["writer"] is not None:
+            ctx["writer"].close()
 
-    config = dict(vars(args))
-    config.update(out=out, validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
+    prog["timing"]["wall_s"] = wall_time(ctx)
+    methods = {m: prog["methods"][m] for m in args.methods}
+    rows = prog["rows"] + mpq_rows(prog) + ppo_rows(prog)
+    config = dict(prog["args"])
+    config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
                   filter_coeffs=list(d.filter_coeffs), q_hidden=list(cfg.q_hidden),
                   value_mode=plan_cfg.value_mode,
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
     results = {"env": args.env, "config": config, "versions": versions(), "machine": machine(jax),
-               "methods": {}}
-    t_start = time.perf_counter()
-    if args.tensorboard:
-        from tensorboardX import SummaryWriter
-        ctx["writer"] = SummaryWriter(os.path.join(out, "tensorboard"))
-
-    baselines = [m for m in args.methods if m.startswith("mppi")]
-    if baselines:
-        results["methods"].update(run_mppi(ctx, baselines))
-    if "mpq" in args.methods:
-        results["methods"]["mpq"] = run_mpq(ctx)
-    if "ppo" in args.methods:
-        results["methods"]["ppo"] = run_ppo(ctx)
-    if ctx["writer"] is not None:
-        ctx["writer"].close()
-    if "mppi-true" in results["methods"]:
-        results["sample_efficiency"] = sample_efficiency(results["methods"], ctx["rows"])
-
-    ctx["timing"]["wall_s"] = time.perf_counter() - t_start
-    results["timing"] = ctx["timing"]
+               "methods": methods, "timing": prog["timing"]}
+    if "mppi-true" in methods:
+        results["sample_efficiency"] = sample_efficiency(methods)
+    results, flagged = finite_only(results)
+    if flagged:
+        results["nonfinite"] = flagged  # fields that were NaN or inf, written as null
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, restval="")
     w.writeheader()
-    w.writerows(ctx["rows"])
+    for row in rows:
+        clean, bad = finite_only(row)
+        if bad:
+            clean["flags"] = "nonfinite:" + "|".join(bad)
+        w.writerow({k: ("" if v is None else v) for k, v in clean.items()})
     write_atomic(os.path.join(out, "curves.csv"), buf.getvalue())
     write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
-    plot(results, ctx["rows"], os.path.join(out, "curves.png"), args)
+    plot(results, rows, os.path.join(out, "curves.png"), args)
     print_table(results, out)
     return 0
 
 
-CSV_FIELDS = ["method", "seed", "env_step", "reward", "lambda", "q_loss", "ess", "train_cost"]
+class Stop(Exception):
+    """Ends the run early with a message and an exit code (interrupt, divergence)."""
+
+    def __init__(self, message, code):
+        super().__init__(message)
+        self.code = code
+
+
+def install_signal_handlers(ctx):
+    """First SIGINT/SIGTERM: finish the current block, checkpoint, exit. Second: exit at once
+    (the checkpoint of the last validation is kept)."""
+    import signal
+
+    def handler(signum, frame):
+        if ctx["stop"] is not None:
+            raise KeyboardInterrupt
+        ctx["stop"] = signum
+        print(f"\nrun.py: {signal.Signals(signum).name}: stopping after the current block "
+              "(send it again to stop at once; the last checkpoint is kept)", file=sys.stderr,
+              flush=True)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def wall_time(ctx):
+    start, before = ctx["clock"]
+    return before + time.perf_counter() - start
+
+
+def save_progress(ctx, mpq_state=None):
+    """Checkpoint everything done so far; then stop if a signal asked for it."""
+    import jax.numpy as jnp
+    prog = ctx["prog"]
+    prog["ckpt"] += 1
+    prog["timing"]["wall_s"] = wall_time(ctx)
+    state = {"mpq": mpq_state} if mpq_state is not None else {"none": jnp.zeros(())}
+    ctx["checkpoint"].save(ctx["ckpt_dir"], prog["ckpt"], state,
+                           {"prog": prog, "has_mpq_state": mpq_state is not None})
+    if ctx["stop"] is not None:
+        import signal
+        raise Stop(f"interrupted ({signal.Signals(ctx['stop']).name}); checkpoint saved. Resume "
+                   f"with: python experiments/run.py --resume {ctx['out']}",
+                   128 + int(ctx["stop"]))
+
+
+def load_resume(cli_args):
+    """(args, progress, out) of the run in --resume DIR; raises UsageError."""
+    from mpqjax import checkpoint
+    out = cli_args.resume
+    ckpt_dir = os.path.join(out, "checkpoints")
+    if os.path.exists(os.path.join(out, "results.json")):
+        raise UsageError(f"--resume {out}: that run has finished (results.json exists)")
+    try:
+        step = checkpoint.latest_step(ckpt_dir)
+    except Exception:  # a folder that is not an orbax checkpoint directory
+        step = None
+    if step is None:
+        raise UsageError(f"--resume {out}: no checkpoint found in {ckpt_dir}")
+    prog = checkpoint.restore_metadata(ckpt_dir, step)["prog"]
+    args = argparse.Namespace(**prog["args"])
+    args.resume = out
+    args.no_progress = cli_args.no_progress
+    return args, prog, out
+
+
+def finite_only(obj, path=""):
+    """(copy of obj with every NaN/inf float replaced by None, list of the paths replaced)."""
+    bad = []
+
+    def walk(x, p):
+        if isinstance(x, float) and not math.isfinite(x):
+            bad.append(p or "value")
+            return None
+        if isinstance(x, dict):
+            return {k: walk(v, f"{p}.{k}" if p else str(k)) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [walk(v, f"{p}[{i}]") for i, v in enumerate(x)]
+        return x
+
+    return walk(obj, path), bad
+
+
+CSV_FIELDS = ["method", "seed", "env_step", "reward", "lambda", "q_loss", "ess", "train_cost",
+              "flags"]
 
 
 def summarize(label, per_val, steps, **extra):
     """Per-seed curves [S, V] -> the results.json entry of one method."""
     import numpy as np
-    per_val = np.asarray(per_val)
+    per_val = np.asarray(per_val, np.float64)
     final, best = per_val[:, -1].tolist(), per_val.max(axis=1).tolist()
     fm, fs = mean_se(final)
     bm, bs = mean_se(best)
@@ -304,7 +433,7 @@ def run_mppi(ctx, baselines):
     import numpy as np
     from mpqjax import train
 
-    args, hp, starts = ctx["args"], ctx["hp"], ctx["starts"]
+    args, hp, starts, prog = ctx["args"], ctx["hp"], ctx["starts"], ctx["prog"]
     base = train.make_train(ctx["env"], dataclasses_replace(ctx["cfg"], use_q=False))
     biases = jnp.asarray([0.0 if m == "mppi-true" else args.bias for m in baselines])
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
@@ -314,32 +443,47 @@ def run_mppi(ctx, baselines):
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(ctx["keys"])
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
-    ctx["timing"]["mppi_compile_s"] = time.perf_counter() - t0
+    prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rewards = np.asarray(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
-    ctx["timing"]["mppi_run_s"] = time.perf_counter() - t0
+    prog["timing"]["mppi_run_s"] = time.perf_counter() - t0
     out = {}
     for mi, m in enumerate(baselines):
-        per_seed = rewards[mi].mean(axis=-1)
-        out[m] = summarize(LABELS[m], per_seed[:, None], [0], planner_bias=float(biases[mi]),
+        per_seed = [float(r) for r in rewards[mi].mean(axis=-1)]
+        out[m] = summarize(LABELS[m], [[r] for r in per_seed], [0],
+                           planner_bias=float(biases[mi]),
                            note="no learning: validated once per seed, drawn as a dashed line")
         if not args.no_progress:
-            print(f"{LABELS[m]}: validation reward {fmt(out[m]['final_mean'], out[m]['final_se']).strip()}",
-                  flush=True)
+            print(f"{LABELS[m]}: validation reward "
+                  f"{fmt(out[m]['final_mean'], out[m]['final_se']).strip()}", flush=True)
         for si, s in enumerate(ctx["seeds"]):
-            ctx["rows"].append({"method": m, "seed": s, "env_step": 0,
-                                "reward": float(per_seed[si]), "lambda": 1.0})
+            prog["rows"].append({"method": m, "seed": s, "env_step": 0, "reward": per_seed[si],
+                                 "lambda": 1.0})
     return out
 
 
+def _block_record(metrics):
+    """One block's metrics (leading axis: seeds) as JSON-able lists; the only form results are
+    computed from, so a resumed run and an uninterrupted one give identical numbers."""
+    import numpy as np
+    seed_mean = lambda x: [float(v) for v in np.asarray(x, np.float32).reshape(len(x), -1).mean(-1)]
+    return {"step": int(np.max(metrics.step)), "reward": seed_mean(metrics.eval_reward),
+            "lambda": seed_mean(metrics.eval_lambda), "q_loss": seed_mean(metrics.train.loss),
+            "ess": seed_mean(metrics.train.ess), "train_cost": seed_mean(metrics.train.cost),
+            "invalid_particles": seed_mean(metrics.train.invalid),
+            "all_invalid_steps": seed_mean(metrics.train.all_invalid)}
+
+
 def run_mpq(ctx):
-    """MPQ(λ): every seed in one batch; one compiled block program, a Python loop for progress."""
+    """MPQ(λ): every seed in one batch; one compiled block program, a Python loop that reports
+    progress, checks for divergence and checkpoints after every validation."""
     import jax
     import jax.numpy as jnp
     import numpy as np
     from mpqjax import train
 
     args, cfg, hp, starts, writer = ctx["args"], ctx["cfg"], ctx["hp"], ctx["starts"], ctx["writer"]
+    prog = ctx["prog"]
     trainer = train.make_train(ctx["env"], cfg)
     init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
     # One program for every block; do_train=False gives the validation at env step 0.
@@ -347,77 +491,104 @@ def run_mpq(ctx):
     t0 = time.perf_counter()
     state = init_fn(ctx["keys"], hp)
     block_c = block_fn.lower(state, hp, starts, jnp.bool_(True)).compile()
-    ctx["timing"]["mpq_compile_s"] = time.perf_counter() - t0
+    prog["timing"]["mpq_compile_s"] = time.perf_counter() - t0
+    history = prog["mpq_history"]
+    if history:  # resuming: the state after the last saved validation
+        state, _ = ctx["checkpoint"].restore(ctx["ckpt_dir"], {"mpq": state})
+        state = state["mpq"]
     t0 = time.perf_counter()
-    state, first = block_c(state, hp, starts, jnp.bool_(False))
-    history = [jax.device_get(first)]
     bar = progress(args.steps, args.no_progress, "MPQ(λ)")
-    for _ in range(cfg.num_blocks):
-        state, metrics = block_c(state, hp, starts, jnp.bool_(True))
+    bar.update(history[-1]["step"] if history else 0)
+    while not history or history[-1]["step"] < args.steps:
+        state, metrics = block_c(state, hp, starts, jnp.bool_(bool(history)))
         metrics = jax.device_get(metrics)
-        history.append(metrics)
-        latest = float(np.mean(metrics.eval_reward))
-        lam = float(np.mean(metrics.eval_lambda))
-        bar.set_postfix_str(f"val reward {latest:.1f}, λ {lam:.3f}", refresh=False)
-        bar.update(cfg.eval_every)
+        reason = train.diverged(metrics, args.discount) if history else None
+        if reason:
+            last = history[-1]["step"]
+            raise Stop(f"MPQ(λ) stopped at env step {int(np.max(metrics.step))}: Q diverged: "
+                       f"{reason}. The last good checkpoint (env step {last}) is kept in "
+                       f"{ctx['ckpt_dir']}; no results were written.", 3)
+        rec = _block_record(metrics)
+        history.append(rec)
+        latest = float(np.mean(rec["reward"]))
+        bar.set_postfix_str(f"val reward {latest:.1f}, λ {np.mean(rec['lambda']):.3f}",
+                            refresh=False)
+        bar.update(rec["step"] - bar.n)
         if writer is not None:
-            step = int(np.max(metrics.step))
-            writer.add_scalar("mpq/val_reward_mean", latest, step)
-            writer.add_scalar("mpq/lambda", lam, step)
-            writer.add_scalar("mpq/q_loss", float(np.mean(metrics.train.loss)), step)
+            writer.add_scalar("mpq/val_reward_mean", latest, rec["step"])
+            writer.add_scalar("mpq/lambda", float(np.mean(rec["lambda"])), rec["step"])
+            writer.add_scalar("mpq/q_loss", float(np.mean(rec["q_loss"])), rec["step"])
+        prog["timing"]["mpq_run_s"] = (prog["timing"].get("mpq_run_s", 0.0)
+                                       + time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        save_progress(ctx, state)
     bar.close()
-    ctx["timing"]["mpq_run_s"] = time.perf_counter() - t0
-    per_val = np.stack([h.eval_reward.mean(axis=-1) for h in history], axis=1)  # [S, V]
-    steps = [int(np.max(h.step)) for h in history]
-    for vi, h in enumerate(history):
-        for si, s in enumerate(ctx["seeds"]):
-            ctx["rows"].append({"method": "mpq", "seed": s, "env_step": steps[vi],
-                                "reward": float(per_val[si, vi]), "lambda": float(h.eval_lambda[si]),
-                                "q_loss": float(h.train.loss[si]), "ess": float(h.train.ess[si]),
-                                "train_cost": float(h.train.cost[si])})
-    return summarize(LABELS["mpq"], per_val, steps)
+    per_val = np.array([h["reward"] for h in history]).T  # [S, V]
+    invalid = float(np.sum([h["all_invalid_steps"] for h in history]) * cfg.eval_every)
+    return summarize(LABELS["mpq"], per_val, [h["step"] for h in history],
+                     all_invalid_planning_steps=invalid)
+
+
+def mpq_rows(prog):
+    rows = []
+    for h in prog["mpq_history"]:
+        for si, s in enumerate(range(prog["args"]["seed"], prog["args"]["seed"] + prog["args"]["seeds"])):
+            rows.append({"method": "mpq", "seed": s, "env_step": h["step"], "reward": h["reward"][si],
+                         "lambda": h["lambda"][si], "q_loss": h["q_loss"][si], "ess": h["ess"][si],
+                         "train_cost": h["train_cost"][si]})
+    return rows if "mpq" in prog["methods"] else []
 
 
 def run_ppo(ctx):
-    """Brax PPO on the true world, one seed after another, validated on the same starts."""
+    """Brax PPO on the true world, one seed after another (each checkpointed when done),
+    validated on the same starts."""
     import numpy as np
     from mpqjax import ppo
 
-    args, env, writer = ctx["args"], ctx["env"], ctx["writer"]
+    args, env, writer, prog = ctx["args"], ctx["env"], ctx["writer"], ctx["prog"]
     config = ppo.PPOConfig()
+    done = prog["ppo_done"]
     bar = progress(args.ppo_steps * len(ctx["seeds"]), args.no_progress, "PPO")
-    curves, steps, rates, compile_s = [], None, [], []
+    bar.update(args.ppo_steps * len(done))
     for s in ctx["seeds"]:
-        done = {"step": 0}
+        if str(s) in done:
+            continue
+        seen = {"step": 0}
 
-        def on_validation(step, reward, s=s, done=done):
+        def on_validation(step, reward, s=s, seen=seen):
             bar.set_postfix_str(f"seed {s}, val reward {reward:.1f}", refresh=False)
-            bar.update(step - done["step"])
-            done["step"] = step
+            bar.update(step - seen["step"])
+            seen["step"] = step
             if writer is not None:
                 writer.add_scalar(f"ppo/val_reward_seed{s}", reward, step)
 
         res = ppo.train(env, config, s, args.ppo_steps, args.ppo_eval_every, ctx["starts"],
                         args.episode_length, on_validation)
-        curves.append(res.reward.mean(axis=-1))
-        steps = res.steps.tolist()
-        rates.append(res.steps_per_s)
-        compile_s.append(res.compile_s)
-        for vi, st in enumerate(steps):
-            ctx["rows"].append({"method": "ppo", "seed": s, "env_step": st,
-                                "reward": float(curves[-1][vi])})
+        done[str(s)] = {"steps": res.steps.tolist(),
+                        "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
+                        "steps_per_s": res.steps_per_s, "compile_s": res.compile_s}
+        save_progress(ctx)
     bar.close()
-    per_val = np.stack(curves)
+    runs = [done[str(s)] for s in ctx["seeds"]]
+    per_val = np.array([r["reward"] for r in runs])
     asym = [ppo.asymptotic(c) for c in per_val]
     am, ase = mean_se(asym)
-    ctx["timing"]["ppo_compile_s"] = float(np.mean(compile_s))
-    return summarize(LABELS["ppo"], per_val, steps, per_seed_asymptotic=asym,
+    prog["timing"]["ppo_compile_s"] = float(np.mean([r["compile_s"] for r in runs]))
+    return summarize(LABELS["ppo"], per_val, runs[0]["steps"], per_seed_asymptotic=asym,
                      asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
-                     steps_per_s=float(np.mean(rates)), settings=config.as_dict(),
+                     steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
+                     settings=config.as_dict(),
                      note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
 
 
-def sample_efficiency(methods, rows):
+def ppo_rows(prog):
+    if "ppo" not in prog["methods"]:
+        return []
+    return [{"method": "ppo", "seed": int(s), "env_step": st, "reward": r}
+            for s, run in prog["ppo_done"].items() for st, r in zip(run["steps"], run["reward"])]
+
+
+def sample_efficiency(methods):
     """Env steps each learning method needs until its seed-mean validation reward first comes
     within 10% of true-model MPPI's (reward >= R_true - 0.1 |R_true|), or "not reached"."""
     ref = methods["mppi-true"]["final_mean"]

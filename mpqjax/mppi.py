@@ -99,7 +99,20 @@ class MPPIParams(NamedTuple):
 def make_params(action_dim: int, *, variance=0.45, temperature=0.1, step_size=1.0,
                 filter_coeffs=(1.0, 0.0, 0.0), discount=0.99, lambda_=1.0,
                 action_low=-1.0, action_high=1.0) -> MPPIParams:
-    """Builds ``MPPIParams`` from Python or JAX scalars (defaults: the paper's cartpole table)."""
+    """Builds ``MPPIParams`` from Python or JAX scalars (defaults: the paper's cartpole table).
+
+    Concrete values are range-checked (ValueError naming the field); traced ones are not.
+    """
+    check_range("variance", variance, low=0.0, low_open=True)
+    check_range("temperature", temperature, low=0.0, low_open=True)
+    check_range("step_size", step_size, low=0.0, high=1.0, low_open=True)
+    check_range("discount", discount, low=0.0, high=1.0)
+    check_range("lambda_", lambda_, low=0.0, high=1.0)
+    if not isinstance(filter_coeffs, jax.core.Tracer) and jnp.shape(filter_coeffs) != (3,):
+        raise ValueError(f"filter_coeffs must have 3 entries (b0, b1, b2), got {filter_coeffs!r}")
+    if not any(isinstance(x, jax.core.Tracer) for x in (action_low, action_high)):
+        if bool(jnp.any(jnp.asarray(action_low) > jnp.asarray(action_high))):
+            raise ValueError(f"action_low must be <= action_high, got {action_low} > {action_high}")
     f32 = jnp.float32
     return MPPIParams(
         variance=jnp.asarray(variance, f32),
@@ -111,6 +124,22 @@ def make_params(action_dim: int, *, variance=0.45, temperature=0.1, step_size=1.
         action_low=jnp.broadcast_to(jnp.asarray(action_low, f32), (action_dim,)),
         action_high=jnp.broadcast_to(jnp.asarray(action_high, f32), (action_dim,)),
     )
+
+
+def check_range(name, value, low=None, high=None, low_open=False):
+    """Raises ValueError unless every entry of a concrete ``value`` lies in the range."""
+    if isinstance(value, jax.core.Tracer):
+        return
+    v = jnp.asarray(value)
+    bad = ~jnp.isfinite(v)
+    if low is not None:
+        bad |= (v <= low) if low_open else (v < low)
+    if high is not None:
+        bad |= v > high
+    if bool(jnp.any(bad)):
+        lo = "(" if low_open else "["
+        rng = f"{lo}{low if low is not None else '-inf'}, " + (f"{high}]" if high is not None else "inf)")
+        raise ValueError(f"{name} must be in {rng}, got {value!r}")
 
 
 class MPPIState(NamedTuple):
@@ -125,14 +154,18 @@ class MPPIInfo(NamedTuple):
     Attributes:
       value: [] value estimate V(s) of the current state (soft-min or weighted mean of S).
       ess: [] effective sample size 1 / sum_k w_k^2 of the weights, in [1, K].
-      min_cost: [] best particle's blended Q.
-      mean_cost: [] average particle's blended Q.
+      min_cost: [] best particle's blended Q (over finite scores).
+      mean_cost: [] average particle's blended Q (over finite scores).
+      invalid: [] particles whose score was NaN or inf (they got weight zero).
+      all_invalid: [] True if no particle was finite: the mean was kept, value is NaN.
     """
 
     value: jax.Array
     ess: jax.Array
     min_cost: jax.Array
     mean_cost: jax.Array
+    invalid: jax.Array
+    all_invalid: jax.Array
 
 
 def init(config: MPPIConfig) -> MPPIState:
@@ -197,15 +230,29 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
 
 
 def weights(scores: jax.Array, temperature: jax.Array) -> jax.Array:
-    """MPPI weights softmax(-(S - min S) / beta). scores: [K] -> [K], summing to one."""
-    return jax.nn.softmax(-(scores - jnp.min(scores)) / temperature)
+    """MPPI weights softmax(-(S - min S) / beta). scores: [K] -> [K], summing to one.
+
+    Particles whose score is NaN or +-inf get weight zero (a rollout that blew up says nothing
+    about the cost landscape); the min is taken over the finite scores. If no score is finite,
+    every weight is zero and the caller keeps its mean.
+    """
+    valid = jnp.isfinite(scores)
+    s_min = jnp.min(jnp.where(valid, scores, jnp.inf))
+    logits = jnp.where(valid, -(scores - s_min) / temperature, -jnp.inf)
+    w = jnp.exp(logits - jnp.max(jnp.where(valid, logits, 0.0)))
+    total = jnp.sum(w)
+    return jnp.where(total > 0, w / jnp.where(total > 0, total, 1.0), 0.0)
 
 
 def soft_min(scores: jax.Array, temperature: jax.Array) -> jax.Array:
-    """Free energy -beta log mean_k exp(-S_k / beta), computed stably around min S. [K] -> []."""
-    s_min = jnp.min(scores)
-    shifted = -(scores - s_min) / temperature
-    return s_min - temperature * (jax.nn.logsumexp(shifted) - jnp.log(scores.shape[0]))
+    """Free energy -beta log mean_k exp(-S_k / beta) over the finite scores, computed stably
+    around their min. [K] -> []; NaN if no score is finite."""
+    valid = jnp.isfinite(scores)
+    s_min = jnp.min(jnp.where(valid, scores, jnp.inf))
+    shifted = jnp.where(valid, -(scores - s_min) / temperature, -jnp.inf)
+    count = jnp.sum(valid)
+    value = s_min - temperature * (jax.nn.logsumexp(shifted) - jnp.log(jnp.maximum(count, 1)))
+    return jnp.where(count > 0, value, jnp.nan)
 
 
 def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: MPPIState,
@@ -247,17 +294,25 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
         w = weights(scores, params.temperature)
         new_mean = ((1.0 - params.step_size) * mean
                     + params.step_size * jnp.tensordot(w, actions, axes=1))
+        # No finite particle: keep the mean rather than collapse it to zero.
+        new_mean = jnp.where(jnp.any(jnp.isfinite(scores)), new_mean, mean)
         return new_mean, (scores, w)
 
     keys = jax.random.split(key, config.iterations)
     mean, (scores, w) = jax.lax.scan(iteration, mppi_state.mean, keys)
     scores, w = scores[-1], w[-1]
+    valid = jnp.isfinite(scores)
+    n_valid = jnp.sum(valid)
     if config.value_mode == "softmin":
         value = soft_min(scores, params.temperature)
     else:
-        value = jnp.dot(w, scores)
-    info = MPPIInfo(value=value, ess=1.0 / jnp.sum(w ** 2), min_cost=jnp.min(scores),
-                    mean_cost=jnp.mean(scores))
+        value = jnp.where(n_valid > 0, jnp.dot(w, jnp.where(valid, scores, 0.0)), jnp.nan)
+    finite = jnp.where(valid, scores, 0.0)
+    info = MPPIInfo(
+        value=value, ess=1.0 / jnp.maximum(jnp.sum(w ** 2), 1e-30),
+        min_cost=jnp.min(jnp.where(valid, scores, jnp.inf)),
+        mean_cost=jnp.sum(finite) / jnp.maximum(n_valid, 1),
+        invalid=scores.shape[0] - n_valid, all_invalid=n_valid == 0)
     return mean[0], shift(MPPIState(mean)), info
 
 

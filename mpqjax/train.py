@@ -106,21 +106,23 @@ class HParams(NamedTuple):
 def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=0.1,
                  variance=0.45, step_size=1.0, filter_coeffs=(1.0, 0.0, 0.0), learning_rate=1e-3,
                  bias=-0.5) -> HParams:
-    """HParams from Python numbers (defaults: the paper's cartpole), range-checked."""
-    for name, value, low, high in (("lambda_0", lambda_0, 0.0, 1.0),
-                                   ("lambda_final", lambda_final, 0.0, 1.0),
-                                   ("discount", discount, 0.0, 1.0),
-                                   ("step_size", step_size, 0.0, 1.0)):
-        if not low <= float(value) <= high:
-            raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
-    for name, value in (("temperature", temperature), ("variance", variance),
-                        ("learning_rate", learning_rate)):
-        if not float(value) > 0:
-            raise ValueError(f"{name} must be > 0, got {value}")
+    """HParams from Python numbers (defaults: the paper's cartpole), range-checked.
+
+    Raises ValueError naming the field and its allowed range.
+    """
+    check = mppi.check_range
+    check("lambda_0", lambda_0, 0.0, 1.0)
+    check("lambda_final", lambda_final, 0.0, 1.0)
+    check("discount", discount, 0.0, 1.0)
+    check("step_size", step_size, 0.0, 1.0, low_open=True)
+    check("temperature", temperature, 0.0, low_open=True)
+    check("variance", variance, 0.0, low_open=True)
+    check("learning_rate", learning_rate, 0.0, low_open=True)
+    check("bias", bias, -1.0, low_open=True)
     if len(tuple(filter_coeffs)) != 3:
         raise ValueError(f"filter_coeffs must have 3 entries (b0, b1, b2), got {filter_coeffs}")
-    if not float(bias) > -1.0:
-        raise ValueError(f"bias must be > -1 (masses scale by 1 + b), got {bias}")
+    if float(lambda_final) > float(lambda_0):
+        raise ValueError(f"lambda_final ({lambda_final}) must be <= lambda_0 ({lambda_0})")
     if float(lambda_final) == 0.0 and float(lambda_0) > 0.0:
         raise ValueError("lambda_final must be > 0 when lambda_0 > 0 (the decay "
                          "lam_0 / (1 + kappa sqrt(t)) never reaches 0)")
@@ -164,22 +166,57 @@ class TrainState(NamedTuple):
 
 
 class StepMetrics(NamedTuple):
-    """Per-step diagnostics, averaged over a block by ``train_block``."""
+    """Per-step diagnostics; ``train_block`` reports their mean and max over a block.
+
+    loss: Q regression loss; lambda_: lambda used; value: planner's V(s_t); ess: weights'
+    effective sample size; cost: c(s_t, a_t) in the true world; target_abs: max |y| of the
+    minibatch; invalid: particles with a non-finite score; all_invalid: 1 if none was finite
+    (the mean was kept and no target stored).
+    """
 
     loss: jax.Array
     lambda_: jax.Array
     value: jax.Array
     ess: jax.Array
     cost: jax.Array
+    target_abs: jax.Array
+    invalid: jax.Array
+    all_invalid: jax.Array
 
 
 class BlockMetrics(NamedTuple):
-    """A block's averaged step metrics, then the validation that ends it."""
+    """A block's step metrics (mean and max over its steps), then the validation that ends it."""
 
     train: StepMetrics
+    train_max: StepMetrics
     eval_reward: jax.Array  # [E]
     eval_lambda: jax.Array  # []
     step: jax.Array  # [] env steps taken when validating
+
+
+def diverged(metrics: BlockMetrics, discount: float, factor: float = 10.0) -> Optional[str]:
+    """Host-side check of a block (one seed, or a batch of seeds): why Qhat diverged, or None.
+
+    Divergence is a non-finite loss, target or validation reward, or a target beyond ``factor``
+    times the largest discounted return the costs seen could produce, max c / (1 - gamma).
+    """
+    import numpy as np
+
+    loss = np.asarray(metrics.train.loss)
+    target = np.asarray(metrics.train_max.target_abs)
+    cost = np.asarray(metrics.train_max.cost)
+    reward = np.asarray(metrics.eval_reward)
+    if not np.all(np.isfinite(loss)):
+        return f"the Q loss is not finite ({loss.tolist()})"
+    if not np.all(np.isfinite(target)):
+        return "a Q target is not finite"
+    if not np.all(np.isfinite(reward)):
+        return "a validation reward is not finite"
+    bound = factor * np.maximum(np.abs(cost), 1e-6) / max(1.0 - float(discount), 1e-6)
+    if np.any(target > bound):
+        return (f"|Q target| reached {float(np.max(target)):.3g}, beyond {factor:g} x max cost / "
+                f"(1 - gamma) = {float(np.min(bound)):.3g}")
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,15 +294,18 @@ class Trainer:
         buffer = state.buffer
         if cfg.use_q and cfg.exact_targets:
             buffer = replay.add(buffer, Transition(obs, action, cost, cost, next_env_state,
-                                                   plan_state.mean))
+                                                   plan_state.mean), jnp.isfinite(cost))
         elif cfg.use_q:
             p = state.pending
             target = p.cost + hparams.discount * info.value
-            buffer = replay.add(buffer, Transition(p.obs, p.action, target, p.cost), p.valid)
+            # A non-finite value (every particle invalid) never becomes a target.
+            buffer = replay.add(buffer, Transition(p.obs, p.action, target, p.cost),
+                                p.valid & jnp.isfinite(target))
 
-        q_state, loss = state.q, jnp.zeros((), jnp.float32)
+        q_state = state.q
+        loss = target_abs = jnp.zeros((), jnp.float32)
         if cfg.use_q:
-            q_state, loss = self._update_q(k_update, q_state, buffer, hparams, lam)
+            q_state, loss, target_abs = self._update_q(k_update, q_state, buffer, hparams, lam)
 
         # Time limit: start a new episode from a random state with a fresh warm start.
         reset_state = env.reset(k_reset, true_model)
@@ -277,7 +317,9 @@ class Trainer:
             pending=Pending(obs, action, cost, jnp.logical_not(done)),
             episode_step=jnp.where(done, 0, state.episode_step + 1),
             step=state.step + 1)
-        return new_state, StepMetrics(loss, lam, info.value, info.ess, cost)
+        return new_state, StepMetrics(loss, lam, info.value, info.ess, cost, target_abs,
+                                      info.invalid.astype(jnp.float32),
+                                      info.all_invalid.astype(jnp.float32))
 
     def _update_q(self, key, q_state, buffer, hparams, lam):
         cfg = self.config
@@ -289,14 +331,16 @@ class Trainer:
             if cfg.exact_targets:
                 target = batch.cost + hparams.discount * self._planned_values(
                     k_target, q.params, batch.next_state, batch.next_mean, hparams, lam)
-            return q_network.update(q, self.network, batch.obs, batch.action, target)
+            q, loss = q_network.update(q, self.network, batch.obs, batch.action, target)
+            return q, (loss, jnp.max(jnp.abs(target)))
 
         def run(q):
-            q, losses = jax.lax.scan(one_update, q, jax.random.split(key, cfg.updates_per_step))
-            return q, jnp.mean(losses)
+            q, (losses, targets) = jax.lax.scan(one_update, q,
+                                                jax.random.split(key, cfg.updates_per_step))
+            return q, jnp.mean(losses), jnp.max(targets)
 
-        return jax.lax.cond(buffer.size >= cfg.batch_size, run,
-                            lambda q: (q, jnp.zeros((), jnp.float32)), q_state)
+        zero = jnp.zeros((), jnp.float32)
+        return jax.lax.cond(buffer.size >= cfg.batch_size, run, lambda q: (q, zero, zero), q_state)
 
     def _planned_values(self, key, q_params, states, means, hparams, lam):
         """V(s') by planning from each state of a batch (Alg. 1 line 10). Returns [B]."""
@@ -333,21 +377,23 @@ class Trainer:
         def run(s):
             s, metrics = jax.lax.scan(lambda c, _: self.train_step(c, hparams), s, None,
                                       length=self.config.eval_every)
-            return s, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+            return s, (jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics),
+                       jax.tree.map(lambda m: jnp.max(m, axis=0), metrics))
 
         def skip(s):
-            return s, StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))
+            zeros = StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))
+            return s, (zeros, zeros)
 
         if isinstance(do_train, bool):
-            state, train_metrics = run(state) if do_train else skip(state)
+            state, (train_mean, train_max) = run(state) if do_train else skip(state)
         else:
-            state, train_metrics = jax.lax.cond(do_train, run, skip, state)
+            state, (train_mean, train_max) = jax.lax.cond(do_train, run, skip, state)
         # The validation key comes from the run's stream but does not advance it, so a run's
         # training trajectory does not depend on how often it is validated.
         lam = self.lambda_at(state.step, hparams)
         reward = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
                                starts)
-        return state, BlockMetrics(train_metrics, reward, lam, state.step)
+        return state, BlockMetrics(train_mean, train_max, reward, lam, state.step)
 
     def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
         """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.

@@ -1,0 +1,214 @@
+"""Checkpoint/resume after SIGKILL and SIGINT, determinism, NaN particles, divergence, bad configs."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpqjax import evaluate, mppi, train
+from toy_env import PointMass
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUN = os.path.join(ROOT, "experiments", "run.py")
+FLAGS = ["--steps", "40", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
+         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
+         "--methods", "mpq,mppi-true", "--no-progress"]
+
+
+def _env():
+    return dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
+        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, RUN, *args], capture_output=True, text=True,
+                          timeout=600, env=_env())
+
+
+def _latest_checkpoint(out):
+    d = os.path.join(out, "checkpoints")
+    steps = [int(n) for n in os.listdir(d) if n.isdigit()] if os.path.isdir(d) else []
+    return max(steps, default=0)
+
+
+def _start_and_wait(out, n_checkpoints):
+    proc = subprocess.Popen([sys.executable, RUN, *FLAGS, "--out", out], env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while _latest_checkpoint(out) < n_checkpoints:
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    return proc
+
+
+def _results(out):
+    res = json.load(open(os.path.join(out, "results.json")))
+    csv = [line.split(",")[:8] for line in open(os.path.join(out, "curves.csv"))]
+    return res["methods"], csv
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("ref") / "run")
+    r = _run(*FLAGS, "--out", out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return _results(out)
+
+
+def test_same_flags_same_curves(uninterrupted, tmp_path):
+    out = str(tmp_path / "again")
+    assert _run(*FLAGS, "--out", out).returncode == 0
+    assert _results(out) == uninterrupted  # bit for bit, timings aside
+
+
+def test_sigkill_then_resume_gives_identical_results(uninterrupted, tmp_path):
+    out = str(tmp_path / "killed")
+    rng = random.Random(os.getpid())
+    proc = _start_and_wait(out, rng.randint(2, 6))
+    time.sleep(rng.uniform(0.0, 1.0))  # anywhere inside a block, or inside a save
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not os.path.exists(os.path.join(out, "results.json"))
+    r = _run("--resume", out, "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _results(out) == uninterrupted
+
+
+def test_sigint_checkpoints_and_exits_cleanly(uninterrupted, tmp_path):
+    out = str(tmp_path / "interrupted")
+    proc = _start_and_wait(out, 3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "checkpoint saved" in err and "--resume" in err and "Traceback" not in err
+    r = _run("--resume", out, "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _results(out) == uninterrupted
+    again = _run("--resume", out)
+    assert again.returncode == 2 and "has finished" in again.stderr
+
+
+def test_resume_bad_input(tmp_path):
+    r = _run("--resume", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "no such folder" in r.stderr
+    r = _run("--resume", str(tmp_path))
+    assert r.returncode == 2 and "no checkpoint found" in r.stderr
+    r = _run("--resume", str(tmp_path), "--steps", "10")
+    assert r.returncode == 2 and "drop --steps" in r.stderr
+
+
+# ------------------------------------------------------------------ in-process checks
+def test_weights_ignore_nan_and_inf_particles():
+    s = jnp.array([jnp.nan, 2.0, jnp.inf, 1.0, -jnp.inf])
+    w = mppi.weights(s, 0.5)
+    assert bool(jnp.all(jnp.isfinite(w))) and float(jnp.sum(w)) == pytest.approx(1.0)
+    np.testing.assert_array_equal(np.asarray(w)[[0, 2, 4]], 0.0)
+    assert float(w[3]) > float(w[1]) > 0
+    np.testing.assert_array_equal(mppi.weights(jnp.full(3, jnp.nan), 0.5), 0.0)
+    want = -0.5 * np.log(np.mean(np.exp(-np.array([2.0, 1.0]) / 0.5)))  # finite ones only
+    assert float(mppi.soft_min(s, 0.5)) == pytest.approx(want, rel=1e-5)
+
+
+def _nan_step(model, s, a):
+    # particles pushing right (a > 0.2) "blow up": their cost is NaN
+    return s, jnp.where(a[0] > 0.2, jnp.nan, (a[0] - model) ** 2)
+
+
+def test_plan_with_nan_particles():
+    cfg = mppi.MPPIConfig(horizon=3, num_particles=64, action_dim=1)
+    params = mppi.make_params(1, variance=0.5, temperature=0.05)
+    plan = jax.jit(lambda k, m, mean: mppi.plan(k, cfg, params, mppi.MPPIState(mean), m,
+                                                jnp.zeros(()), _nan_step))
+    action, state, info = plan(jax.random.PRNGKey(0), 0.0, jnp.zeros((3, 1)))
+    assert bool(jnp.all(jnp.isfinite(state.mean))) and np.isfinite(float(info.value))
+    assert 0 < int(info.invalid) < 64 and not bool(info.all_invalid)
+    assert float(action[0]) <= 0.2
+    # every particle invalid: the mean is kept (then shifted) and the event is reported
+    mean = jnp.full((3, 1), 0.9)
+    action, state, info = plan(jax.random.PRNGKey(1), 0.0,
+                               mean + 10.0)  # clipped to 1 > 0.2: all NaN
+    assert bool(info.all_invalid) and int(info.invalid) == 64 and np.isnan(float(info.value))
+    np.testing.assert_allclose(action, [10.9])
+    np.testing.assert_allclose(state.mean[:2], 10.9)
+
+
+def test_training_never_stores_a_nan_target():
+    env = PointMass()
+    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=8), buffer_size=20,
+                            batch_size=4, total_steps=10, eval_every=5, eval_episodes=2,
+                            episode_length=10)
+    trainer = train.make_train(env, cfg)
+    # bias -1 gives the planner a massless point: every rollout divides by zero
+    hp = train.make_hparams()._replace(bias=jnp.float32(-1.0))
+    step = jax.jit(trainer.train_step)
+    s = trainer.init(jax.random.PRNGKey(0), hp)
+    for _ in range(6):
+        s, m = step(s, hp)
+    assert float(m.all_invalid) == 1.0 and int(s.buffer.size) == 0
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(s.q.params))
+
+
+def _block(loss=1.0, target=10.0, cost=1.0, reward=-5.0):
+    z = train.StepMetrics(*(jnp.zeros(2) for _ in train.StepMetrics._fields))
+    mean = z._replace(loss=jnp.full(2, loss))
+    mx = z._replace(target_abs=jnp.full(2, target), cost=jnp.full(2, cost))
+    return train.BlockMetrics(mean, mx, jnp.full((2, 3), reward), jnp.ones(2), jnp.full(2, 8))
+
+
+def test_divergence_detection():
+    assert train.diverged(_block(), 0.99) is None
+    assert "loss is not finite" in train.diverged(_block(loss=np.nan), 0.99)
+    assert "not finite" in train.diverged(_block(target=np.inf), 0.99)
+    assert "validation reward" in train.diverged(_block(reward=np.nan), 0.99)
+    # bound: 10 x max cost / (1 - gamma) = 10 x 1 / 0.01 = 1000
+    assert train.diverged(_block(target=999.0), 0.99) is None
+    assert "beyond" in train.diverged(_block(target=1001.0), 0.99)
+
+
+def test_determinism_in_process():
+    env = PointMass()
+    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=8), buffer_size=20,
+                            batch_size=4, total_steps=20, eval_every=10, eval_episodes=2,
+                            episode_length=10)
+    trainer = train.make_train(env, cfg)
+    hp = train.make_hparams()
+    run = jax.jit(trainer.train)
+    starts = evaluate.validation_starts(env, 2)
+    a = run(jax.random.PRNGKey(3), hp, starts)
+    b = run(jax.random.PRNGKey(3), hp, starts)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda: mppi.MPPIConfig(horizon=0), "horizon must be an integer >= 1"),
+    (lambda: mppi.MPPIConfig(num_particles=-2), "num_particles"),
+    (lambda: mppi.MPPIConfig(value_mode="max"), "value_mode"),
+    (lambda: mppi.make_params(1, variance=0.0), "variance must be in (0.0, inf)"),
+    (lambda: mppi.make_params(1, temperature=-1.0), "temperature"),
+    (lambda: mppi.make_params(1, filter_coeffs=(0.25, 0.8)), "filter_coeffs must have 3"),
+    (lambda: mppi.make_params(1, lambda_=1.5), "lambda_ must be in [0.0, 1.0]"),
+    (lambda: train.make_hparams(lambda_0=-0.1), "lambda_0 must be in [0.0, 1.0]"),
+    (lambda: train.make_hparams(lambda_final=0.9, lambda_0=0.5), "lambda_final"),
+    (lambda: train.make_hparams(variance=-1.0), "variance"),
+    (lambda: train.make_hparams(filter_coeffs=(1.0,)), "filter_coeffs"),
+    (lambda: train.make_hparams(bias=-1.0), "bias must be in (-1.0, inf)"),
+    (lambda: train.TrainConfig(mppi=mppi.MPPIConfig(), buffer_size=32, batch_size=64),
+     "buffer_size (32) must be >= batch_size (64)"),
+    (lambda: train.TrainConfig(mppi=mppi.MPPIConfig(), eval_every=0), "eval_every"),
+    (lambda: train.TrainConfig(mppi=mppi.MPPIConfig(), total_steps=10, eval_every=3),
+     "multiple of eval_every"),
+])
+def test_configs_reject_out_of_range_values(make, words):
+    with pytest.raises(ValueError) as e:
+        make()
+    assert words in str(e.value)
