@@ -6,7 +6,9 @@ For each batch (seeds S x particles K x horizon H on cartpole) it times, side by
 - ``mjx_rollout``: ``jit(vmap(scan(env.step)))`` over the S*K action sequences (physics + cost only);
 - ``mppi``: one planning step without Q (sampling, rollout, weights, mean update), vmapped over S;
 - ``mpq``: the same with the Q-network evaluated at every horizon step and the blended return;
-- ``c_rollout_1t`` / ``c_rollout_2t``: ``mujoco.rollout`` of the same S*K*H model steps, 1 and 2 threads.
+- ``c_rollout_1t`` / ``c_rollout_2t``: ``mujoco.rollout`` of the same S*K*H model steps, 1 and 2 threads;
+- ``mjx_data_rollout``: the bare rollout again, carrying the whole ``mjx.Data`` through the scan
+  instead of the env's (qpos, qvel) state: the design choice the env makes, measured.
 
 Compile time (lower + compile) is reported apart from the steady state (median of --repeats).
 Prints a table and writes JSON (--out).
@@ -78,6 +80,8 @@ def main(argv=None):
     import jax.numpy as jnp
     import mpqjax.envs as envs
     from mpqjax import mppi, q_network
+    from mpqjax.envs.base import import_mjx
+    mjx = import_mjx()
 
     env = envs.make("cartpole")
     true_model, biased = env.make_models(env.nominal_model(), -0.5)
@@ -100,6 +104,17 @@ def main(argv=None):
                         return jax.lax.scan(lambda c, a: env.step(biased, c, a), s, a_seq)[1]
                     return jax.vmap(lambda s, a: jax.vmap(one, (None, 0))(s, a))(states, acts)
 
+                data0 = env._data
+
+                def bare_data(states, acts):
+                    def one(s, a_seq):
+                        d = data0.replace(qpos=s.qpos, qvel=s.qvel)
+
+                        def body(d, a):
+                            return mjx.step(biased, d.replace(ctrl=a)), d.qpos[0]
+                        return jax.lax.scan(body, d, a_seq)[1]
+                    return jax.vmap(lambda s, a: jax.vmap(one, (None, 0))(s, a))(states, acts)
+
                 def plan(use_q):
                     def f(ks, ps, states):
                         return jax.vmap(lambda k, p_, s: mppi.plan(
@@ -109,6 +124,7 @@ def main(argv=None):
 
                 row = {"seeds": S, "particles": K, "horizon": H, "model_steps": S * K * H}
                 for name, fn, a in (("mjx_rollout", bare, (starts, actions)),
+                                    ("mjx_data_rollout", bare_data, (starts, actions)),
                                     ("mppi", plan(False), (keys, plan_states, starts)),
                                     ("mpq", plan(True), (keys, plan_states, starts))):
                     c, t = timed(fn, a, args.repeats)
@@ -123,7 +139,8 @@ def main(argv=None):
                       f"mppi {row['mppi_ms']:7.2f} | mpq {row['mpq_ms']:7.2f} "
                       f"({row['mpq_over_rollout']:.2f}x rollout) | C 1t {row['c_rollout_1t_ms']:6.2f} "
                       f"2t {row['c_rollout_2t_ms']:6.2f} ({row['mpq_over_c_1t']:.2f}x C 1t) | "
-                      f"compile mpq {row['mpq_compile_s']:.1f} s", flush=True)
+                      f"compile mpq {row['mpq_compile_s']:.1f} s | full-Data rollout "
+                      f"{row['mjx_data_rollout_ms']:.2f} ms", flush=True)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],

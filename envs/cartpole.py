@@ -62,7 +62,7 @@ class CartpoleSwingup(Env):
         filter_coeffs=(1.0, 0.0, 0.0), step_size=1.0, discount=0.99,
         buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
         total_steps=100_000, eval_every=4000, eval_episodes=30,
-        ppo_steps=10_000_000, ppo_eval_every=40_000)
+        ppo_steps=20_000_000, ppo_eval_every=40_000)
 
     def __init__(self, xml_path: str = XML_PATH):
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import datetime as _dt
 import io
 import json
@@ -53,9 +54,10 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="run.py",
-        description="MPQ(λ) against MPPI with the true and the biased model, on the paper's "
-                    "validation protocol (fixed start states shared by every method). Defaults "
-                    "not given below come from the task (the paper's tables).",
+        description="MPQ(λ) against MPPI with the true and the biased model and Brax PPO, on "
+                    "the paper's validation protocol (fixed start states shared by every "
+                    "method). Defaults marked [task: ...] come from the task (the paper's "
+                    "tables). Ctrl-C checkpoints after the current block; --resume continues.",
         formatter_class=_Help)
     p.add_argument("--env", default="cartpole", help="task name (see mpqjax.envs.names())")
     p.add_argument("--methods", default=",".join(METHODS),
@@ -70,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fixed validation start states (episodes per validation) [task: 30]")
     p.add_argument("--episode-length", type=int, default=None,
                    help="steps per training and validation episode [task: 100]")
-    p.add_argument("--lambda", dest="lambda_0", type=float, default=None,
+    p.add_argument("--lambda", dest="lambda_0", metavar="LAMBDA", type=float, default=None,
                    help="initial λ in [0, 1] [task: 1.0]")
     p.add_argument("--lambda-final", type=float, default=None,
                    help="λ at the end of training, in (0, --lambda]; equal to --lambda for a "
@@ -434,7 +436,7 @@ def run_mppi(ctx, baselines):
     from mpqjax import train
 
     args, hp, starts, prog = ctx["args"], ctx["hp"], ctx["starts"], ctx["prog"]
-    base = train.make_train(ctx["env"], dataclasses_replace(ctx["cfg"], use_q=False))
+    base = train.make_train(ctx["env"], dataclasses.replace(ctx["cfg"], use_q=False))
     biases = jnp.asarray([0.0 if m == "mppi-true" else args.bias for m in baselines])
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
     ones = jnp.ones((), jnp.float32)
@@ -602,11 +604,6 @@ def sample_efficiency(methods):
                if r >= threshold]
         out[m] = hit[0] if hit else "not reached"
     return out
-
-
-def dataclasses_replace(obj, **kw):
-    import dataclasses
-    return dataclasses.replace(obj, **kw)
 
 
 def progress(total, disabled, desc):

@@ -11,7 +11,9 @@ iteration collects as many samples as MPQ(lambda) collects between two validatio
 4000 = 200 envs x 20-step unrolls; Brax needs ``batch_size * num_minibatches * unroll_length`` per
 iteration). The discount is the task's gamma (0.99) rather than Brax's default 0.9. Our episodes
 end only by a time limit; Brax's ``EpisodeWrapper`` marks that as truncation, which its GAE
-does not treat as termination. Everything else is Brax's default.
+does not treat as termination. Observation normalisation, reward scale, learning rate, entropy
+cost and updates per batch come from a small sweep (see ``PPOConfig``); everything else is Brax's
+default.
 """
 
 from __future__ import annotations
@@ -39,11 +41,15 @@ class PPOConfig:
     batch_size: int = 50
     num_minibatches: int = 4
     discount: float = 0.99
+    # Chosen by a small sweep on cartpole (seed 0, 10M env steps, mean validation reward of the
+    # last 10 validations): Brax's defaults with normalised observations -693; lr 1e-3 and
+    # reward scale 0.1 -336; these -262. Costs reach ~1e4 per step when the cart runs off, so
+    # unscaled rewards and unnormalised observations make PPO's value loss explode.
     normalize_observations: bool = True
-    reward_scaling: float = 1.0
-    learning_rate: float = 1e-4
-    entropy_cost: float = 1e-4
-    num_updates_per_batch: int = 2
+    reward_scaling: float = 0.1
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-2
+    num_updates_per_batch: int = 4
 
     def __post_init__(self):
         for name in ("num_envs", "unroll_length", "batch_size", "num_minibatches"):

@@ -141,12 +141,15 @@ def test_plan_with_nan_particles():
     np.testing.assert_allclose(state.mean[:2], 10.9)
 
 
-def test_training_never_stores_a_nan_target():
-    env = PointMass()
+def _toy_trainer(total_steps, eval_every):
     cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=8), buffer_size=20,
-                            batch_size=4, total_steps=10, eval_every=5, eval_episodes=2,
-                            episode_length=10)
-    trainer = train.make_train(env, cfg)
+                            batch_size=4, total_steps=total_steps, eval_every=eval_every,
+                            eval_episodes=2, episode_length=10)
+    return train.make_train(PointMass(), cfg)
+
+
+def test_training_never_stores_a_nan_target():
+    trainer = _toy_trainer(10, 5)
     # bias -1 gives the planner a massless point: every rollout divides by zero
     hp = train.make_hparams()._replace(bias=jnp.float32(-1.0))
     step = jax.jit(trainer.train_step)
@@ -175,14 +178,10 @@ def test_divergence_detection():
 
 
 def test_determinism_in_process():
-    env = PointMass()
-    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=8), buffer_size=20,
-                            batch_size=4, total_steps=20, eval_every=10, eval_episodes=2,
-                            episode_length=10)
-    trainer = train.make_train(env, cfg)
+    trainer = _toy_trainer(20, 10)
     hp = train.make_hparams()
     run = jax.jit(trainer.train)
-    starts = evaluate.validation_starts(env, 2)
+    starts = evaluate.validation_starts(trainer.env, 2)
     a = run(jax.random.PRNGKey(3), hp, starts)
     b = run(jax.random.PRNGKey(3), hp, starts)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
