@@ -8,7 +8,10 @@ For each batch (seeds S x particles K x horizon H on cartpole) it times, side by
 - ``mpq``: the same with the Q-network evaluated at every horizon step and the blended return;
 - ``c_rollout_1t`` / ``c_rollout_2t``: ``mujoco.rollout`` of the same S*K*H model steps, 1 and 2 threads;
 - ``mjx_data_rollout``: the bare rollout again, carrying the whole ``mjx.Data`` through the scan
-  instead of the env's (qpos, qvel) state: the design choice the env makes, measured.
+  instead of the env's (qpos, qvel) state.
+
+Every variant is timed round-robin (``interleaved``), so drifting load on a shared machine hits
+them alike and the ratios stay meaningful.
 
 Compile time (lower + compile) is reported apart from the steady state (median of --repeats).
 Prints a table and writes JSON (--out).
@@ -27,21 +30,35 @@ import sys
 import time
 
 
-def timed(fn, args, repeats):
+def compile_all(fns):
+    """{name: (fn, args)} -> {name: (compiled, args)} and {name: compile seconds}."""
     import jax
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))  # warm-up
-    times = []
-    for _ in range(repeats):
+    out, secs = {}, {}
+    for name, (fn, args) in fns.items():
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(times)
+        compiled = jax.jit(fn).lower(*args).compile()
+        secs[name] = time.perf_counter() - t0
+        jax.block_until_ready(compiled(*args))  # warm-up
+        out[name] = (compiled, args)
+    return out, secs
 
 
-def c_floor(env, n_seq, horizon, nthread, repeats):
+def interleaved(calls, repeats):
+    """Median seconds of each zero-argument callable, timed round-robin so that the machine's
+    drifting load hits every variant alike (this CPU is shared: ratios, not absolutes)."""
+    import jax
+    times = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
+def c_floor_fn(env, n_seq, horizon, nthread):
+    """A zero-argument callable running ``mujoco.rollout`` of n_seq x horizon model steps, and
+    the Rollout object to close afterwards."""
     import mujoco
     import numpy as np
     from mujoco import rollout
@@ -53,14 +70,19 @@ def c_floor(env, n_seq, horizon, nthread, repeats):
     mujoco.mj_getState(m, datas[0], state0[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state0[:] = state0[0]
     ctrl = np.random.default_rng(0).uniform(-1, 1, (n_seq, horizon, m.nu))
-    times = []
-    with rollout.Rollout(nthread=nthread) as r:
-        r.rollout(m, datas, state0, ctrl)
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            r.rollout(m, datas, state0, ctrl)
-            times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    r = rollout.Rollout(nthread=nthread)
+    call = lambda: r.rollout(m, datas, state0, ctrl)
+    call()
+    return call, r
+
+
+def c_floor(env, n_seq, horizon, nthread, repeats):
+    """Median seconds of ``mujoco.rollout`` for n_seq x horizon model steps."""
+    call, r = c_floor_fn(env, n_seq, horizon, nthread)
+    try:
+        return interleaved({"c": call}, repeats)["c"]
+    finally:
+        r.close()
 
 
 def main(argv=None):
@@ -123,15 +145,24 @@ def main(argv=None):
                     return f
 
                 row = {"seeds": S, "particles": K, "horizon": H, "model_steps": S * K * H}
-                for name, fn, a in (("mjx_rollout", bare, (starts, actions)),
-                                    ("mjx_data_rollout", bare_data, (starts, actions)),
-                                    ("mppi", plan(False), (keys, plan_states, starts)),
-                                    ("mpq", plan(True), (keys, plan_states, starts))):
-                    c, t = timed(fn, a, args.repeats)
-                    row[f"{name}_ms"] = 1e3 * t
-                    row[f"{name}_compile_s"] = c
+                compiled, secs = compile_all({
+                    "mjx_rollout": (bare, (starts, actions)),
+                    "mjx_data_rollout": (bare_data, (starts, actions)),
+                    "mppi": (plan(False), (keys, plan_states, starts)),
+                    "mpq": (plan(True), (keys, plan_states, starts))})
+                calls = {n: (lambda c=c, a=a: c(*a)) for n, (c, a) in compiled.items()}
+                pools = []
                 for nt in (1, 2):
-                    row[f"c_rollout_{nt}t_ms"] = 1e3 * c_floor(env, S * K, H, nt, args.repeats)
+                    call, pool = c_floor_fn(env, S * K, H, nt)
+                    calls[f"c_rollout_{nt}t"] = lambda call=call: call()
+                    pools.append(pool)
+                medians = interleaved(calls, args.repeats)
+                for pool in pools:
+                    pool.close()
+                for name, t in medians.items():
+                    row[f"{name}_ms"] = 1e3 * t
+                for name, c in secs.items():
+                    row[f"{name}_compile_s"] = c
                 row["mpq_over_rollout"] = row["mpq_ms"] / row["mjx_rollout_ms"]
                 row["mpq_over_c_1t"] = row["mpq_ms"] / row["c_rollout_1t_ms"]
                 rows.append(row)

@@ -8,7 +8,8 @@ program once (reported as compile time), then times, median of --repeats:
   every horizon step, act in the true world, store the target, one Adam step), from a scan of
   --scan-steps steps, divided by their number;
 - ``validation_s``: one validation of --eval-episodes episodes x 100 steps for all seeds;
-- ``floor``: C MuJoCo ``mujoco.rollout`` (2 threads) of the same model steps.
+- ``floor``: C MuJoCo ``mujoco.rollout`` (2 threads) of the same model steps, timed round-robin
+  with the training program.
 
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
@@ -24,7 +25,6 @@ import argparse
 import json
 import os
 import resource
-import statistics
 import sys
 import time
 
@@ -49,7 +49,7 @@ def main(argv=None):
     import jax.numpy as jnp
     import mpqjax.envs as envs
     from mpqjax import evaluate, mppi, train
-    from planner_step import c_floor
+    from planner_step import c_floor_fn, interleaved
 
     env = envs.make("cartpole")
     hp = train.make_hparams()
@@ -73,16 +73,19 @@ def main(argv=None):
                 run = jax.jit(jax.vmap(steps, (0, None))).lower(state, hp).compile()
                 compile_s = time.perf_counter() - t0
                 state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
-                times = []
-                for _ in range(args.repeats):
-                    t0 = time.perf_counter()
-                    state = jax.block_until_ready(run(state, hp))
-                    times.append(time.perf_counter() - t0)
-                step_s = statistics.median(times) / args.scan_steps
+                # Round-robin with the C floor for the same model steps, so load drift on this
+                # shared machine hits both alike.
+                floor_call, pool = c_floor_fn(env, S * K, H, 2)
+                reps = max(1, args.scan_steps // 20)
+                medians = interleaved({"mpq": lambda: run(state, hp),
+                                       "floor": lambda: [floor_call() for _ in range(reps)]},
+                                      args.repeats)
+                pool.close()
+                step_s = medians["mpq"] / args.scan_steps
+                floor_step = medians["floor"] / reps
                 row = {"seeds": S, "particles": K, "horizon": H, "compile_s": compile_s,
                        "step_ms": 1e3 * step_s,
                        "model_steps_per_s": S * K * H / step_s}
-                floor_step = c_floor(env, S * K, H, 2, 5)
                 row["floor_step_ms"] = 1e3 * floor_step
                 row["step_over_floor"] = step_s / floor_step
                 if not args.no_validation:

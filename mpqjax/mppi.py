@@ -33,6 +33,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mpqjax.blend import blended_q
 
@@ -108,10 +109,10 @@ def make_params(action_dim: int, *, variance=0.45, temperature=0.1, step_size=1.
     check_range("step_size", step_size, low=0.0, high=1.0, low_open=True)
     check_range("discount", discount, low=0.0, high=1.0)
     check_range("lambda_", lambda_, low=0.0, high=1.0)
-    if not isinstance(filter_coeffs, jax.core.Tracer) and jnp.shape(filter_coeffs) != (3,):
+    if not isinstance(filter_coeffs, jax.core.Tracer) and np.shape(filter_coeffs) != (3,):
         raise ValueError(f"filter_coeffs must have 3 entries (b0, b1, b2), got {filter_coeffs!r}")
     if not any(isinstance(x, jax.core.Tracer) for x in (action_low, action_high)):
-        if bool(jnp.any(jnp.asarray(action_low) > jnp.asarray(action_high))):
+        if bool(np.any(np.asarray(action_low) > np.asarray(action_high))):
             raise ValueError(f"action_low must be <= action_high, got {action_low} > {action_high}")
     f32 = jnp.float32
     return MPPIParams(
@@ -130,13 +131,13 @@ def check_range(name, value, low=None, high=None, low_open=False):
     """Raises ValueError unless every entry of a concrete ``value`` lies in the range."""
     if isinstance(value, jax.core.Tracer):
         return
-    v = jnp.asarray(value)
-    bad = ~jnp.isfinite(v)
+    v = np.asarray(value, dtype=np.float64)  # numpy: a check must not trace under jit
+    bad = ~np.isfinite(v)
     if low is not None:
         bad |= (v <= low) if low_open else (v < low)
     if high is not None:
         bad |= v > high
-    if bool(jnp.any(bad)):
+    if bool(np.any(bad)):
         lo = "(" if low_open else "["
         rng = f"{lo}{low if low is not None else '-inf'}, " + (f"{high}]" if high is not None else "inf)")
         raise ValueError(f"{name} must be in {rng}, got {value!r}")
