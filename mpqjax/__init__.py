@@ -8,6 +8,9 @@ Modules (one concept each):
   schedule    lambda schedules
   train       the learning loop (``make_train``)
   evaluate    the validation protocol
+  checkpoint  orbax checkpoints of a run (import it explicitly)
+  brax_env    a task as a Brax Env; ppo: the Brax PPO baseline (import explicitly: they load brax)
+  validate    range checks for configs
   envs        the tasks (installed from the top-level ``envs/`` folder)
 """
 

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpqjax.blend import blended_q
+from mpqjax.validate import check_positive_ints, check_range
 
 StepFn = Callable[[Any, Any, jax.Array], tuple[Any, jax.Array]]
 QFn = Callable[[Any, Any, jax.Array], jax.Array]
@@ -64,10 +65,8 @@ class MPPIConfig:
     value_mode: str = "softmin"
 
     def __post_init__(self):
-        for name in ("horizon", "num_particles", "action_dim", "iterations"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"MPPIConfig.{name} must be an integer >= 1, got {value!r}")
+        check_positive_ints("MPPIConfig", self,
+                            ("horizon", "num_particles", "action_dim", "iterations"))
         if self.value_mode not in VALUE_MODES:
             raise ValueError(f"MPPIConfig.value_mode must be one of {VALUE_MODES}, "
                              f"got {self.value_mode!r}")
@@ -125,22 +124,6 @@ def make_params(action_dim: int, *, variance=0.45, temperature=0.1, step_size=1.
         action_low=jnp.broadcast_to(jnp.asarray(action_low, f32), (action_dim,)),
         action_high=jnp.broadcast_to(jnp.asarray(action_high, f32), (action_dim,)),
     )
-
-
-def check_range(name, value, low=None, high=None, low_open=False):
-    """Raises ValueError unless every entry of a concrete ``value`` lies in the range."""
-    if isinstance(value, jax.core.Tracer):
-        return
-    v = np.asarray(value, dtype=np.float64)  # numpy: a check must not trace under jit
-    bad = ~np.isfinite(v)
-    if low is not None:
-        bad |= (v <= low) if low_open else (v < low)
-    if high is not None:
-        bad |= v > high
-    if bool(np.any(bad)):
-        lo = "(" if low_open else "["
-        rng = f"{lo}{low if low is not None else '-inf'}, " + (f"{high}]" if high is not None else "inf)")
-        raise ValueError(f"{name} must be in {rng}, got {value!r}")
 
 
 class MPPIState(NamedTuple):

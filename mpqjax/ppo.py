@@ -28,6 +28,7 @@ import numpy as np
 
 from mpqjax import brax_env
 from mpqjax import evaluate as evaluation
+from mpqjax.validate import check_positive_ints
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,9 +53,8 @@ class PPOConfig:
     num_updates_per_batch: int = 4
 
     def __post_init__(self):
-        for name in ("num_envs", "unroll_length", "batch_size", "num_minibatches"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        check_positive_ints("PPOConfig", self, ("num_envs", "unroll_length", "batch_size",
+                                                "num_minibatches", "num_updates_per_batch"))
         if (self.batch_size * self.num_minibatches) % self.num_envs:
             raise ValueError("PPOConfig: batch_size * num_minibatches must be a multiple of "
                              f"num_envs ({self.batch_size} * {self.num_minibatches} vs {self.num_envs})")

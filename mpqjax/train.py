@@ -35,6 +35,7 @@ from mpqjax import evaluate as evaluation
 from mpqjax import mppi
 from mpqjax import q_network
 from mpqjax import schedule
+from mpqjax.validate import check_positive_ints, check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,11 +70,9 @@ class TrainConfig:
     exact_targets: bool = False
 
     def __post_init__(self):
-        for name in ("buffer_size", "batch_size", "updates_per_step", "total_steps", "eval_every",
-                     "eval_episodes", "episode_length"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {value!r}")
+        check_positive_ints("TrainConfig", self, (
+            "buffer_size", "batch_size", "updates_per_step", "total_steps", "eval_every",
+            "eval_episodes", "episode_length"))
         if any((not isinstance(w, int)) or w < 1 for w in self.q_hidden):
             raise ValueError(f"TrainConfig.q_hidden must be positive integers, got {self.q_hidden}")
         if self.buffer_size < self.batch_size:
@@ -110,7 +109,7 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
 
     Raises ValueError naming the field and its allowed range.
     """
-    check = mppi.check_range
+    check = check_range
     check("lambda_0", lambda_0, 0.0, 1.0)
     check("lambda_final", lambda_final, 0.0, 1.0)
     check("discount", discount, 0.0, 1.0)
