@@ -484,8 +484,7 @@ def run_mpq(ctx):
     import numpy as np
     from mpqjax import train
 
-    args, cfg, hp, starts, writer = ctx["args"], ctx["cfg"], ctx["hp"], ctx["starts"], ctx["writer"]
-    prog = ctx["prog"]
+    args, cfg, hp, starts, prog = ctx["args"], ctx["cfg"], ctx["hp"], ctx["starts"], ctx["prog"]
     trainer = train.make_train(ctx["env"], cfg)
     init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
     # One program for every block; do_train=False gives the validation at env step 0.
@@ -501,6 +500,25 @@ def run_mpq(ctx):
     t0 = time.perf_counter()
     bar = progress(args.steps, args.no_progress, "MPQ(λ)")
     bar.update(history[-1]["step"] if history else 0)
+    try:
+        _mpq_blocks(ctx, block_c, state, bar, t0)
+    finally:
+        bar.close()  # before any stop message, so it starts on its own line
+    per_val = np.array([h["reward"] for h in history]).T  # [S, V]
+    invalid = float(np.sum([h["all_invalid_steps"] for h in history]) * cfg.eval_every)
+    return summarize(LABELS["mpq"], per_val, [h["step"] for h in history],
+                     all_invalid_planning_steps=invalid)
+
+
+def _mpq_blocks(ctx, block_c, state, bar, t0):
+    """The block loop of run_mpq: train, check, record, checkpoint, until --steps."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mpqjax import train
+
+    args, hp, starts, writer, prog = ctx["args"], ctx["hp"], ctx["starts"], ctx["writer"], ctx["prog"]
+    history = prog["mpq_history"]
     while not history or history[-1]["step"] < args.steps:
         state, metrics = block_c(state, hp, starts, jnp.bool_(bool(history)))
         metrics = jax.device_get(metrics)
@@ -524,11 +542,6 @@ def run_mpq(ctx):
                                        + time.perf_counter() - t0)
         t0 = time.perf_counter()
         save_progress(ctx, state)
-    bar.close()
-    per_val = np.array([h["reward"] for h in history]).T  # [S, V]
-    invalid = float(np.sum([h["all_invalid_steps"] for h in history]) * cfg.eval_every)
-    return summarize(LABELS["mpq"], per_val, [h["step"] for h in history],
-                     all_invalid_planning_steps=invalid)
 
 
 def mpq_rows(prog):
@@ -547,11 +560,33 @@ def run_ppo(ctx):
     import numpy as np
     from mpqjax import ppo
 
-    args, env, writer, prog = ctx["args"], ctx["env"], ctx["writer"], ctx["prog"]
+    args, prog = ctx["args"], ctx["prog"]
     config = ppo.PPOConfig()
     done = prog["ppo_done"]
     bar = progress(args.ppo_steps * len(ctx["seeds"]), args.no_progress, "PPO")
     bar.update(args.ppo_steps * len(done))
+    try:
+        _ppo_seeds(ctx, config, bar)
+    finally:
+        bar.close()  # before any stop message, so it starts on its own line
+    runs = [done[str(s)] for s in ctx["seeds"]]
+    per_val = np.array([r["reward"] for r in runs])
+    asym = [ppo.asymptotic(c) for c in per_val]
+    am, ase = mean_se(asym)
+    prog["timing"]["ppo_compile_s"] = float(np.mean([r["compile_s"] for r in runs]))
+    return summarize(LABELS["ppo"], per_val, runs[0]["steps"], per_seed_asymptotic=asym,
+                     asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
+                     steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
+                     settings=config.as_dict(),
+                     note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
+
+
+def _ppo_seeds(ctx, config, bar):
+    """The seed loop of run_ppo: train and validate each seed not done yet, checkpoint after each."""
+    import numpy as np
+    from mpqjax import ppo
+
+    args, env, writer, done = ctx["args"], ctx["env"], ctx["writer"], ctx["prog"]["ppo_done"]
     for s in ctx["seeds"]:
         if str(s) in done:
             continue
@@ -570,17 +605,6 @@ def run_ppo(ctx):
                         "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
                         "steps_per_s": res.steps_per_s, "compile_s": res.compile_s}
         save_progress(ctx)
-    bar.close()
-    runs = [done[str(s)] for s in ctx["seeds"]]
-    per_val = np.array([r["reward"] for r in runs])
-    asym = [ppo.asymptotic(c) for c in per_val]
-    am, ase = mean_se(asym)
-    prog["timing"]["ppo_compile_s"] = float(np.mean([r["compile_s"] for r in runs]))
-    return summarize(LABELS["ppo"], per_val, runs[0]["steps"], per_seed_asymptotic=asym,
-                     asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
-                     steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
-                     settings=config.as_dict(),
-                     note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
 
 
 def ppo_rows(prog):
