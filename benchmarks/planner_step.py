@@ -76,15 +76,6 @@ def c_floor_fn(env, n_seq, horizon, nthread):
     return call, r
 
 
-def c_floor(env, n_seq, horizon, nthread, repeats):
-    """Median seconds of ``mujoco.rollout`` for n_seq x horizon model steps."""
-    call, r = c_floor_fn(env, n_seq, horizon, nthread)
-    try:
-        return interleaved({"c": call}, repeats)["c"]
-    finally:
-        r.close()
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)

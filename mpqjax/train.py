@@ -242,11 +242,11 @@ class Trainer:
                                   self.config.total_steps)
 
     def mppi_params(self, hparams: HParams, lambda_: jax.Array) -> mppi.MPPIParams:
-        return mppi.MPPIParams(
-            variance=hparams.variance, temperature=hparams.temperature,
+        return mppi.make_params(
+            self.env.action_dim, variance=hparams.variance, temperature=hparams.temperature,
             step_size=hparams.step_size, filter_coeffs=hparams.filter_coeffs,
-            discount=hparams.discount, lambda_=lambda_,
-            action_low=jnp.asarray(self.env.action_low), action_high=jnp.asarray(self.env.action_high))
+            discount=hparams.discount, lambda_=lambda_, action_low=self.env.action_low,
+            action_high=self.env.action_high)
 
     def q_fn(self, q_params: Any) -> Optional[mppi.QFn]:
         """Qhat as the planner's ``(model, s, a) -> q``, or None for plain MPPI."""
