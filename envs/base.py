@@ -19,7 +19,7 @@ import abc
 import contextlib
 import dataclasses
 import io
-from typing import Any
+from typing import Any, Optional
 
 import chex
 import jax
@@ -27,10 +27,12 @@ import numpy as np
 
 
 def import_mjx():
-    """``mujoco.mjx``, imported without its "Failed to import warp" print: we build every model
-    with ``impl="jax"`` and do not need warp-lang."""
+    """``mujoco.mjx``, imported without its "Failed to import warp" print (we build every model
+    with ``impl="jax"`` and do not need warp-lang), with ``mpqjax.mjx_patch`` applied."""
     with contextlib.redirect_stdout(io.StringIO()):
         from mujoco import mjx
+    from mpqjax import mjx_patch
+    mjx_patch.apply()  # deep kinematic trees are ~1000x slower on XLA CPU without it
     return mjx
 
 
@@ -57,8 +59,22 @@ class TaskDefaults:
     ppo_eval_every: int
 
 
+def physics_steps(model: Any, data: Any, n: int) -> Any:
+    """``n`` MuJoCo steps (substeps of one control step) under ``lax.scan``; ctrl held."""
+    mjx = import_mjx()
+    if n == 1:
+        return mjx.step(model, data)
+    return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=n)[0]
+
+
 class Env(abc.ABC):
-    """A task: MJX physics, cost, observation, random starts and how the model is biased."""
+    """A task: MJX physics, cost, observation, random starts and how the model is biased.
+
+    Tasks with a success criterion set ``success_steps`` (consecutive steps that ``in_success``
+    must hold for an episode to count as a success); ``None`` means the task reports reward only.
+    ``bias_range`` = (low, high) is the valid range of the bias factor b (low excluded when it
+    would zero a mass; ``None`` = unbounded) and ``bias_meaning`` says what b does, for the CLI.
+    """
 
     name: str
     obs_dim: int
@@ -67,6 +83,10 @@ class Env(abc.ABC):
     action_low: np.ndarray
     action_high: np.ndarray
     defaults: TaskDefaults
+    success_steps: Optional[int] = None
+    bias_range: tuple[Optional[float], Optional[float]] = (-1.0, None)
+    bias_low_inclusive: bool = False
+    bias_meaning: str = "the planner's masses x (1 + b)"
 
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)
@@ -93,6 +113,11 @@ class Env(abc.ABC):
     @abc.abstractmethod
     def observe(self, model: Any, state: Any) -> jax.Array:
         """Observation [obs_dim] of a state (the Q-network's input)."""
+
+    def in_success(self, model: Any, state: Any) -> jax.Array:
+        """[] bool: does ``state`` meet the task's success condition (tasks with success_steps)."""
+        del model, state
+        return jax.numpy.zeros((), bool)
 
     def reward(self, cost: jax.Array) -> jax.Array:
         """Per-step reward reported in results: minus the cost."""
