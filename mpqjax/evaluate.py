@@ -27,10 +27,26 @@ def validation_starts(env: Any, num_episodes: int, seed: int = VALIDATION_SEED) 
 
 
 class EvalResult(NamedTuple):
-    """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs."""
+    """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs; success: [E] bool,
+    the task's success condition held for ``env.success_steps`` consecutive steps (all False for a
+    task without one)."""
 
     reward: jax.Array
     cost: jax.Array
+    success: jax.Array
+
+
+def longest_run(flags: jax.Array) -> jax.Array:
+    """Length of the longest run of consecutive True values along the last axis: [..., L] -> [...]."""
+
+    def body(carry, f):
+        run, best = carry
+        run = jnp.where(f, run + 1, 0)
+        return (run, jnp.maximum(best, run)), None
+
+    zeros = jnp.zeros(flags.shape[:-1], jnp.int32)
+    (_, best), _ = jax.lax.scan(body, (zeros, zeros), jnp.moveaxis(flags, -1, 0))
+    return best
 
 
 # A controller for validation: (key, controller_state, env_state) -> (action, controller_state).
@@ -50,7 +66,8 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
       controller: ``(key, c_state, s) -> (action [A], c_state)``.
       controller_state: its initial state (shared by every episode), e.g. the planner's warm start.
     Returns:
-      ``EvalResult`` with reward [E] and cost [E, L].
+      ``EvalResult`` with reward [E], cost [E, L] and success [E]; success is judged on the states
+      reached after each action (s_1 .. s_L).
     """
     num = jax.tree.leaves(starts)[0].shape[0]
 
@@ -59,13 +76,16 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
             s, c_state = carry
             action, c_state = controller(k_t, c_state, s)
             s, cost = env.step(true_model, s, action)
-            return (s, c_state), cost
+            return (s, c_state), (cost, env.in_success(true_model, s))
 
-        _, costs = jax.lax.scan(body, (s0, controller_state), jax.random.split(k, episode_length))
-        return costs
+        _, (costs, flags) = jax.lax.scan(body, (s0, controller_state),
+                                         jax.random.split(k, episode_length))
+        return costs, flags
 
-    costs = jax.vmap(episode)(jax.random.split(key, num), starts)
-    return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs)
+    costs, flags = jax.vmap(episode)(jax.random.split(key, num), starts)
+    needed = env.success_steps if env.success_steps is not None else episode_length + 1
+    return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs,
+                      success=longest_run(flags) >= needed)
 
 
 def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,

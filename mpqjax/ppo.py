@@ -72,11 +72,13 @@ class PPOConfig:
 
 class PPOResult(NamedTuple):
     """steps: [V] env steps at each validation; reward: [V, E] validation episode rewards;
+    success: [V, E] bool, episode successes (all False for a task without a success criterion);
     train_s: training wall time excluding validations and the first (compiling) epoch;
     steps_per_s: env steps per second over that time; compile_s: the first epoch's wall time."""
 
     steps: np.ndarray
     reward: np.ndarray
+    success: np.ndarray
     train_s: float
     steps_per_s: float
     compile_s: float
@@ -118,7 +120,7 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
         value_hidden_layer_sizes=config.value_hidden, **kw)
 
     validate = {}
-    steps, rewards, epoch_times, val_times = [], [], [], []
+    steps, rewards, successes, epoch_times, val_times = [], [], [], [], []
     clock = {"t": time.perf_counter()}
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 11)
 
@@ -134,11 +136,13 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
                     return brax_env.to_env_action(env, action), c_state
 
                 return evaluation.run_controller(k, env, true_model, starts, episode_length,
-                                                 controller, ()).reward
+                                                 controller, ())
             validate["fn"] = jax.jit(run)
-        r = np.asarray(validate["fn"](jax.random.fold_in(key, step), params))
+        result = validate["fn"](jax.random.fold_in(key, step), params)
+        r = np.asarray(result.reward)
         steps.append(int(step))
         rewards.append(r)
+        successes.append(np.asarray(result.success))
         validate["params"] = params
         if on_validation is not None:
             on_validation(int(step), float(r.mean()))
@@ -170,5 +174,5 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
     steady = epoch_times[2:]
     train_s = float(sum(steady))
     steps_per_s = (len(steady) * eval_every / train_s) if steady else float("nan")
-    return PPOResult(np.asarray(steps), np.stack(rewards), train_s, steps_per_s, compile_s,
+    return PPOResult(np.asarray(steps), np.stack(rewards), np.stack(successes), train_s, steps_per_s, compile_s,
                      validate["params"])

@@ -104,9 +104,11 @@ class HParams(NamedTuple):
 
 def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=0.1,
                  variance=0.45, step_size=1.0, filter_coeffs=(1.0, 0.0, 0.0), learning_rate=1e-3,
-                 bias=-0.5) -> HParams:
+                 bias=-0.5, env: Any = None) -> HParams:
     """HParams from Python numbers (defaults: the paper's cartpole), range-checked.
 
+    The bias factor is checked against ``env.bias_range`` when ``env`` is given (each task says
+    what b means), else against (-1, inf) (masses x (1 + b) stay positive).
     Raises ValueError naming the field and its allowed range.
     """
     check = check_range
@@ -117,7 +119,11 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
     check("temperature", temperature, 0.0, low_open=True)
     check("variance", variance, 0.0, low_open=True)
     check("learning_rate", learning_rate, 0.0, low_open=True)
-    check("bias", bias, -1.0, low_open=True)
+    if env is None:
+        check("bias", bias, -1.0, low_open=True)
+    else:
+        low, high = env.bias_range
+        check("bias", bias, low, high, low_open=not env.bias_low_inclusive)
     if len(tuple(filter_coeffs)) != 3:
         raise ValueError(f"filter_coeffs must have 3 entries (b0, b1, b2), got {filter_coeffs}")
     if float(lambda_final) > float(lambda_0):
@@ -189,6 +195,7 @@ class BlockMetrics(NamedTuple):
     train: StepMetrics
     train_max: StepMetrics
     eval_reward: jax.Array  # [E]
+    eval_success: jax.Array  # [E] bool (all False for a task without a success criterion)
     eval_lambda: jax.Array  # []
     step: jax.Array  # [] env steps taken when validating
 
@@ -356,14 +363,15 @@ class Trainer:
         return jax.lax.stop_gradient(jax.vmap(value)(keys, states, means))
 
     def evaluate(self, key: chex.PRNGKey, q_params: Any, lambda_: jax.Array, hparams: HParams,
-                 starts: Any) -> jax.Array:
-        """Validation reward [E] from the fixed starts, planning on the biased model with lambda
-        frozen. (MPPI-true is this with ``hparams.bias = 0``: the biased model is then the true one.)"""
+                 starts: Any) -> evaluation.EvalResult:
+        """Validation episodes (reward [E], success [E]) from the fixed starts, planning on the
+        biased model with lambda frozen. (MPPI-true is this with ``hparams.bias = 0``: the biased
+        model is then the true one.)"""
         true_model, biased_model = self.models(hparams)
         result = evaluation.run_episodes(
             key, self.env, self.config.mppi, self.mppi_params(hparams, lambda_), true_model,
             biased_model, starts, self.config.episode_length, self.q_fn(q_params))
-        return result.reward
+        return result
 
     def train_block(self, state: TrainState, hparams: HParams, starts: Any,
                     do_train: Any = True) -> tuple[TrainState, BlockMetrics]:
@@ -390,9 +398,10 @@ class Trainer:
         # The validation key comes from the run's stream but does not advance it, so a run's
         # training trajectory does not depend on how often it is validated.
         lam = self.lambda_at(state.step, hparams)
-        reward = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
+        result = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
                                starts)
-        return state, BlockMetrics(train_mean, train_max, reward, lam, state.step)
+        return state, BlockMetrics(train_mean, train_max, result.reward, result.success, lam,
+                                   state.step)
 
     def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
         """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.

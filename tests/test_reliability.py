@@ -164,7 +164,8 @@ def _block(loss=1.0, target=10.0, cost=1.0, reward=-5.0):
     z = train.StepMetrics(*(jnp.zeros(2) for _ in train.StepMetrics._fields))
     mean = z._replace(loss=jnp.full(2, loss))
     mx = z._replace(target_abs=jnp.full(2, target), cost=jnp.full(2, cost))
-    return train.BlockMetrics(mean, mx, jnp.full((2, 3), reward), jnp.ones(2), jnp.full(2, 8))
+    return train.BlockMetrics(mean, mx, jnp.full((2, 3), reward), jnp.zeros((2, 3), bool),
+                              jnp.ones(2), jnp.full(2, 8))
 
 
 def test_divergence_detection():

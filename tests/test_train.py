@@ -135,7 +135,7 @@ def test_mpq_learns_to_beat_biased_mppi():
     final = np.asarray(metrics.eval_reward.mean(-1))[:, -1]
     base = train.make_train(env, train.TrainConfig(mppi=trainer.config.mppi, use_q=False,
                                                    eval_episodes=8, episode_length=40))
-    biased = float(jax.jit(base.evaluate)(jax.random.PRNGKey(1), None, 1.0, hp, starts).mean())
+    biased = float(jax.jit(base.evaluate)(jax.random.PRNGKey(1), None, 1.0, hp, starts).reward.mean())
     assert biased < -3.0  # the baseline really is poor here ...
     assert np.all(final > biased + 0.5), (final, biased)  # ... and every MPQ seed beats it
     first = np.asarray(metrics.train.loss)[:, 1]
