@@ -41,6 +41,21 @@ def _cartpole() -> Env:
     return CartpoleSwingup()
 
 
+def _peg(bias: str) -> Callable[[], Env]:
+    def factory() -> Env:
+        from mpqjax.envs.peg import PegInsertion
+        return PegInsertion(bias)
+    return factory
+
+
+def _pen() -> Env:
+    from mpqjax.envs.pen import InHandPen
+    return InHandPen()
+
+
 register("cartpole", _cartpole)
+register("pen", _pen)
+register("peg", _peg("sensor"))
+register("peg-mass", _peg("mass"))
 
 __all__ = ["Env", "TaskDefaults", "make", "names", "register"]
