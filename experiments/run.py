@@ -59,35 +59,39 @@ def build_parser() -> argparse.ArgumentParser:
                     "method). Defaults marked [task: ...] come from the task (the paper's "
                     "tables). Ctrl-C checkpoints after the current block; --resume continues.",
         formatter_class=_Help)
-    p.add_argument("--env", default="cartpole", help="task name (see mpqjax.envs.names())")
+    p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion, noisy target sensor), "
+                        "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation)")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))
     p.add_argument("--steps", type=int, default=None,
-                   help="MPQ(λ) training steps (real env steps) per seed [task: 100000]")
+                   help="MPQ(λ) training steps (real env steps) per seed [task: cartpole 100000; peg, pen 75000]")
     p.add_argument("--seeds", type=int, default=3, help="number of training seeds, run as one batch")
     p.add_argument("--seed", type=int, default=0, help="first training seed (seeds are seed..seed+n-1)")
     p.add_argument("--eval-every", type=int, default=None,
-                   help="training steps between validations; must divide --steps [task: 4000]")
+                   help="training steps between validations; must divide --steps [task: cartpole 4000; peg, pen 3000]")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="fixed validation start states (episodes per validation) [task: 30]")
     p.add_argument("--episode-length", type=int, default=None,
-                   help="steps per training and validation episode [task: 100]")
+                   help="steps per training and validation episode [task: cartpole 100; peg, pen 75]")
     p.add_argument("--lambda", dest="lambda_0", metavar="LAMBDA", type=float, default=None,
                    help="initial λ in [0, 1] [task: 1.0]")
     p.add_argument("--lambda-final", type=float, default=None,
                    help="λ at the end of training, in (0, --lambda]; equal to --lambda for a "
-                        "constant λ [task: 0.75]")
-    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H [task: 32]")
-    p.add_argument("--particles", type=int, default=None, help="MPPI particles K [task: 60]")
+                        "constant λ [task: cartpole 0.75; peg, pen 0.85]")
+    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H [task: cartpole 32, peg 20, pen 32]")
+    p.add_argument("--particles", type=int, default=None, help="MPPI particles K [task: cartpole 60, peg 100, pen 100]")
     p.add_argument("--iterations", type=int, default=1, help="MPPI iterations per real step")
-    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance [task: 0.45]")
-    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β [task: 0.1]")
+    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance [task: cartpole 0.45, peg 0.25, pen 0.3]")
+    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β [task: cartpole 0.1, peg 0.1, pen 0.15]")
     p.add_argument("--discount", type=float, default=None, help="discount γ [task: 0.99]")
     p.add_argument("--bias", type=float, default=None,
-                   help="model bias factor b (> -1): the planner's masses are x (1 + b) [task: -0.5]")
+                   help="model bias factor b. cartpole: cart and pole masses x (1 + b), b > -1 "
+                        "[-0.5]; peg: the planner puts the hole at hole + (-b)(reading - hole), "
+                        "b in [-1, 0], -1 = noiseless-sensor model [-1]; peg-mass: peg mass x "
+                        "(1 + b) [1]; pen: pen mass, inertia, friction x (1 + b) [1]")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate of the Q-network")
     p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size [task: 64]")
-    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: 1500]")
+    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: cartpole 1500; peg, pen 3000]")
     p.add_argument("--updates-per-step", type=int, default=1, help="Adam steps per real step")
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
@@ -184,8 +188,13 @@ def resolve(args, env):
     for name in ("variance", "temperature", "lr"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name} must be > 0, got {getattr(args, name)}")
-    if not args.bias > -1.0:
-        raise UsageError(f"--bias must be > -1 (masses scale by 1 + b), got {args.bias}")
+    low, high = env.bias_range
+    if low is not None and not (args.bias >= low if env.bias_low_inclusive else args.bias > low):
+        raise UsageError(f"--bias must be {'>=' if env.bias_low_inclusive else '>'} {low:g} on "
+                         f"{env.name} ({env.bias_meaning}), got {args.bias}")
+    if high is not None and args.bias > high:
+        raise UsageError(f"--bias must be <= {high:g} on {env.name} ({env.bias_meaning}), "
+                         f"got {args.bias}")
     if args.buffer_size < args.batch_size:
         raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
 
@@ -253,7 +262,8 @@ def main(argv=None) -> int:
             resolve(args, env)
             out = prepare_out(args.out, args.env)
             prog = {"format": 1, "args": dict(vars(args), out=out), "methods": {}, "rows": [],
-                    "timing": {}, "mpq_history": [], "ppo_done": {}, "ckpt": 0}
+                    "timing": {}, "mpq_history": [], "ppo_done": {}, "ckpt": 0,
+                    "has_success": env.success_steps is not None}
     except UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2
@@ -269,7 +279,7 @@ def main(argv=None) -> int:
     hp = train.make_hparams(
         lambda_0=args.lambda_0, lambda_final=args.lambda_final, discount=args.discount,
         temperature=args.temperature, variance=args.variance, step_size=d.step_size,
-        filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias)
+        filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias, env=env)
     seeds = list(range(args.seed, args.seed + args.seeds))
     ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=seeds, out=out, prog=prog,
                starts=evaluate.validation_starts(env, args.eval_episodes), writer=None,
@@ -411,20 +421,30 @@ def finite_only(obj, path=""):
     return walk(obj, path), bad
 
 
-CSV_FIELDS = ["method", "seed", "env_step", "reward", "lambda", "q_loss", "ess", "train_cost",
-              "flags"]
+CSV_FIELDS = ["method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss", "ess",
+              "train_cost", "flags"]
 
 
-def summarize(label, per_val, steps, **extra):
-    """Per-seed curves [S, V] -> the results.json entry of one method."""
+def summarize(label, per_val, steps, success=None, **extra):
+    """Per-seed curves [S, V] of mean validation reward (and, for tasks with a success criterion,
+    of success rate) -> the results.json entry of one method."""
     import numpy as np
     per_val = np.asarray(per_val, np.float64)
     final, best = per_val[:, -1].tolist(), per_val.max(axis=1).tolist()
     fm, fs = mean_se(final)
     bm, bs = mean_se(best)
-    return {"label": label, "per_seed_final": final, "per_seed_best": best, "final_mean": fm,
-            "final_se": fs, "best_mean": bm, "best_se": bs, "curve_steps": list(steps),
-            "curve_mean": per_val.mean(axis=0).tolist(), **extra}
+    out = {"label": label, "per_seed_final": final, "per_seed_best": best, "final_mean": fm,
+           "final_se": fs, "best_mean": bm, "best_se": bs, "curve_steps": list(steps),
+           "curve_mean": per_val.mean(axis=0).tolist()}
+    if success is not None:
+        success = np.asarray(success, np.float64)
+        sf, sb = success[:, -1].tolist(), success.max(axis=1).tolist()
+        (sfm, sfs), (sbm, sbs) = mean_se(sf), mean_se(sb)
+        out.update(success_per_seed_final=sf, success_final_mean=sfm, success_final_se=sfs,
+                   success_best_mean=sbm, success_best_se=sbs,
+                   success_curve_mean=success.mean(axis=0).tolist())
+    out.update(extra)
+    return out
 
 
 def run_mppi(ctx, baselines):
@@ -447,20 +467,28 @@ def run_mppi(ctx, baselines):
     compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
     prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    rewards = np.asarray(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
+    result = jax.device_get(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
     prog["timing"]["mppi_run_s"] = time.perf_counter() - t0
+    rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
+    has_success = ctx["env"].success_steps is not None
     out = {}
     for mi, m in enumerate(baselines):
         per_seed = [float(r) for r in rewards[mi].mean(axis=-1)]
+        per_seed_s = [float(r) for r in successes[mi].mean(axis=-1)]
         out[m] = summarize(LABELS[m], [[r] for r in per_seed], [0],
+                           [[r] for r in per_seed_s] if has_success else None,
                            planner_bias=float(biases[mi]),
                            note="no learning: validated once per seed, drawn as a dashed line")
         if not args.no_progress:
+            extra = (f", success rate {fmt(out[m]['success_final_mean'], out[m]['success_final_se']).strip()}"
+                     if has_success else "")
             print(f"{LABELS[m]}: validation reward "
-                  f"{fmt(out[m]['final_mean'], out[m]['final_se']).strip()}", flush=True)
+                  f"{fmt(out[m]['final_mean'], out[m]['final_se']).strip()}{extra}", flush=True)
         for si, s in enumerate(ctx["seeds"]):
-            prog["rows"].append({"method": m, "seed": s, "env_step": 0, "reward": per_seed[si],
-                                 "lambda": 1.0})
+            row = {"method": m, "seed": s, "env_step": 0, "reward": per_seed[si], "lambda": 1.0}
+            if has_success:
+                row["success_rate"] = per_seed_s[si]
+            prog["rows"].append(row)
     return out
 
 
@@ -470,6 +498,7 @@ def _block_record(metrics):
     import numpy as np
     seed_mean = lambda x: [float(v) for v in np.asarray(x, np.float32).reshape(len(x), -1).mean(-1)]
     return {"step": int(np.max(metrics.step)), "reward": seed_mean(metrics.eval_reward),
+            "success": seed_mean(metrics.eval_success),
             "lambda": seed_mean(metrics.eval_lambda), "q_loss": seed_mean(metrics.train.loss),
             "ess": seed_mean(metrics.train.ess), "train_cost": seed_mean(metrics.train.cost),
             "invalid_particles": seed_mean(metrics.train.invalid),
@@ -505,8 +534,10 @@ def run_mpq(ctx):
     finally:
         bar.close()  # before any stop message, so it starts on its own line
     per_val = np.array([h["reward"] for h in history]).T  # [S, V]
+    success = (np.array([h["success"] for h in history]).T
+               if ctx["env"].success_steps is not None else None)
     invalid = float(np.sum([h["all_invalid_steps"] for h in history]) * cfg.eval_every)
-    return summarize(LABELS["mpq"], per_val, [h["step"] for h in history],
+    return summarize(LABELS["mpq"], per_val, [h["step"] for h in history], success,
                      all_invalid_planning_steps=invalid)
 
 
@@ -551,6 +582,8 @@ def mpq_rows(prog):
             rows.append({"method": "mpq", "seed": s, "env_step": h["step"], "reward": h["reward"][si],
                          "lambda": h["lambda"][si], "q_loss": h["q_loss"][si], "ess": h["ess"][si],
                          "train_cost": h["train_cost"][si]})
+            if prog.get("has_success"):
+                rows[-1]["success_rate"] = h["success"][si]
     return rows if "mpq" in prog["methods"] else []
 
 
@@ -573,8 +606,16 @@ def run_ppo(ctx):
     per_val = np.array([r["reward"] for r in runs])
     asym = [ppo.asymptotic(c) for c in per_val]
     am, ase = mean_se(asym)
+    success = None
+    extra = {}
+    if ctx["env"].success_steps is not None:
+        success = np.array([r["success"] for r in runs])
+        s_asym = [ppo.asymptotic(c) for c in success]
+        sam, sase = mean_se(s_asym)
+        extra = dict(success_asymptotic_mean=sam, success_asymptotic_se=sase)
     prog["timing"]["ppo_compile_s"] = float(np.mean([r["compile_s"] for r in runs]))
-    return summarize(LABELS["ppo"], per_val, runs[0]["steps"], per_seed_asymptotic=asym,
+    return summarize(LABELS["ppo"], per_val, runs[0]["steps"], success, **extra,
+                     per_seed_asymptotic=asym,
                      asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
                      steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
                      settings=config.as_dict(),
@@ -603,6 +644,7 @@ def _ppo_seeds(ctx, config, bar):
                         args.episode_length, on_validation)
         done[str(s)] = {"steps": res.steps.tolist(),
                         "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
+                        "success": [float(r) for r in np.asarray(res.success, np.float32).mean(-1)],
                         "steps_per_s": res.steps_per_s, "compile_s": res.compile_s}
         save_progress(ctx)
 
@@ -610,8 +652,13 @@ def _ppo_seeds(ctx, config, bar):
 def ppo_rows(prog):
     if "ppo" not in prog["methods"]:
         return []
-    return [{"method": "ppo", "seed": int(s), "env_step": st, "reward": r}
+    rows = [{"method": "ppo", "seed": int(s), "env_step": st, "reward": r}
             for s, run in prog["ppo_done"].items() for st, r in zip(run["steps"], run["reward"])]
+    if prog.get("has_success"):
+        rates = [r for run in prog["ppo_done"].values() for r in run["success"]]
+        for row, rate in zip(rows, rates):
+            row["success_rate"] = rate
+    return rows
 
 
 def sample_efficiency(methods):
@@ -656,13 +703,13 @@ def machine(jax):
             "devices": [str(d) for d in jax.devices()]}
 
 
-def _seed_curves(rows, method):
+def _seed_curves(rows, method, key="reward"):
     import numpy as np
     per_seed = {}
     for r in rows:
         if r["method"] == method:
-            per_seed.setdefault(r["seed"], []).append(r["reward"])
-    return np.array(list(per_seed.values()))  # [S, V]
+            per_seed.setdefault(r["seed"], []).append(r[key])
+    return np.array(list(per_seed.values()), np.float64)  # [S, V]
 
 
 def _band(ax, x, y, color, label, **kw):
@@ -674,9 +721,36 @@ def _band(ax, x, y, color, label, **kw):
         ax.fill_between(x, mean - se, mean + se, color=color, alpha=0.25, lw=0)
 
 
+DASHED = {"mppi-true": ("tab:green", "final"), "mppi-biased": ("tab:red", "final"),
+          "ppo": ("tab:purple", "asymptotic")}
+
+
+def _paper_panel(ax, results, rows, args, key, prefix, ylabel):
+    """The paper's Fig. 2/3 layout: MPQ(λ) over its training steps, MPPI and PPO's asymptote
+    dashed. key/prefix select reward ("reward", "") or success rate ("success_rate", "success_")."""
+    import numpy as np
+    methods = results["methods"]
+    if "mpq" in methods:
+        _band(ax, np.array(methods["mpq"]["curve_steps"]), _seed_curves(rows, "mpq", key),
+              "tab:blue", f"MPQ(λ), λ {args.lambda_0:g}→{args.lambda_final:g}")
+    for m, (color, which) in DASHED.items():
+        if m in methods:
+            r = methods[m]
+            mean, se = r[f"{prefix}{which}_mean"], r[f"{prefix}{which}_se"]
+            label = r["label"] + (" asymptote" if which == "asymptotic" else "")
+            ax.axhline(mean, color=color, ls="--", lw=1.6, label=label)
+            if se:
+                ax.axhspan(mean - se, mean + se, color=color, alpha=0.12, lw=0)
+    ax.set_xlim(0, args.steps)
+    ax.set_xlabel("training steps (real env steps)")
+    ax.set_ylabel(f"{ylabel} ({args.eval_episodes} validation episodes)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=9)
+
+
 def plot(results, rows, path, args):
-    """Left: the paper's Fig. 2 layout (MPQ(λ) over its training steps, MPPI and PPO's
-    asymptote dashed). Right, when PPO ran: every learning curve on one log env-step axis."""
+    """Reward in the paper's layout; beside it the success rate (tasks that define one) and,
+    when PPO ran, every reward learning curve on one log env-step axis."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -684,32 +758,21 @@ def plot(results, rows, path, args):
 
     methods = results["methods"]
     has_ppo = "ppo" in methods
-    fig, axes = plt.subplots(1, 2 if has_ppo else 1, figsize=(13 if has_ppo else 7, 4.5), dpi=120,
-                             squeeze=False)
+    has_success = any("success_final_mean" in r for r in methods.values())
+    n_panels = 1 + has_success + has_ppo
+    fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 4.5), dpi=120, squeeze=False)
     ax = axes[0, 0]
-    if "mpq" in methods:
-        _band(ax, np.array(methods["mpq"]["curve_steps"]), _seed_curves(rows, "mpq"), "tab:blue",
-              f"MPQ(λ), λ {args.lambda_0:g}→{args.lambda_final:g}")
-    dashed = {"mppi-true": ("tab:green", "final"), "mppi-biased": ("tab:red", "final"),
-              "ppo": ("tab:purple", "asymptotic")}
-    for m, (color, key) in dashed.items():
-        if m in methods:
-            r = methods[m]
-            mean, se = r[f"{key}_mean"], r[f"{key}_se"]
-            label = r["label"] + (" asymptote" if key == "asymptotic" else "")
-            ax.axhline(mean, color=color, ls="--", lw=1.6, label=label)
-            if se:
-                ax.axhspan(mean - se, mean + se, color=color, alpha=0.12, lw=0)
-    ax.set_xlim(0, args.steps)
-    ax.set_xlabel("training steps (real env steps)")
-    ax.set_ylabel(f"average validation reward ({args.eval_episodes} episodes)")
+    _paper_panel(ax, results, rows, args, "reward", "", "average reward")
     n = args.seeds
     ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
                  f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.)", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=9)
+    if has_success:
+        ax_s = axes[0, 1]
+        _paper_panel(ax_s, results, rows, args, "success_rate", "success_", "success rate")
+        ax_s.set_ylim(-0.03, 1.03)
+        ax_s.set_title("success rate", fontsize=10)
     if has_ppo:
-        ax2 = axes[0, 1]
+        ax2 = axes[0, n_panels - 1]
         y_ppo = _seed_curves(rows, "ppo")
         _band(ax2, np.maximum(np.array(methods["ppo"]["curve_steps"]), 1), y_ppo, "tab:purple",
               methods["ppo"]["label"])
@@ -718,7 +781,7 @@ def plot(results, rows, path, args):
                   _seed_curves(rows, "mpq"), "tab:blue", "MPQ(λ)")
         for m in ("mppi-true", "mppi-biased"):
             if m in methods:
-                ax2.axhline(methods[m]["final_mean"], color=dashed[m][0], ls="--", lw=1.4,
+                ax2.axhline(methods[m]["final_mean"], color=DASHED[m][0], ls="--", lw=1.4,
                             label=methods[m]["label"])
         ax2.set_xscale("log")
         lo = np.percentile(np.concatenate([c[m]["curve_mean"] for c in [methods] for m in c]), 5)
@@ -736,11 +799,14 @@ def plot(results, rows, path, args):
 
 def print_table(results, out):
     print()
-    print(f"{'method':<22}{'final reward':>20}{'best reward':>20}{'asymptotic':>20}")
+    has_success = any("success_final_mean" in r for r in results["methods"].values())
+    print(f"{'method':<22}{'final reward':>20}{'best reward':>20}{'asymptotic':>20}"
+          + (f"{'final success':>20}" if has_success else ""))
     for m, r in results["methods"].items():
         asym = fmt(r["asymptotic_mean"], r["asymptotic_se"]) if "asymptotic_mean" in r else ""
+        succ = fmt(r["success_final_mean"], r["success_final_se"]) if has_success else ""
         print(f"{r['label']:<22}{fmt(r['final_mean'], r['final_se']):>20}"
-              f"{fmt(r['best_mean'], r['best_se']):>20}{asym:>20}")
+              f"{fmt(r['best_mean'], r['best_se']):>20}{asym:>20}{succ:>20}")
     if "sample_efficiency" in results:
         se = results["sample_efficiency"]
         parts = [f"{m}: {se[m]}" for m in ("mpq", "ppo") if m in se]

@@ -39,6 +39,8 @@ def test_help_explains_every_flag():
     (["--horizon", "-3"], "--horizon must be >= 1"),
     (["--steps", "1000", "--eval-every", "300"], "must divide --steps"),
     (["--bias", "-1"], "--bias must be > -1"),
+    (["--env", "peg", "--bias", "0.5"], "--bias must be <= 0 on peg"),
+    (["--env", "pen", "--bias", "-1"], "--bias must be > -1 on pen"),
     (["--ppo-eval-every", "5000"], "multiple of 4000"),
     (["--ppo-steps", "10000", "--ppo-eval-every", "4000"], "must divide --ppo-steps"),
     (["--no-such-flag"], "unrecognized arguments"),
@@ -69,7 +71,8 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert res["config"]["horizon"] == 4 and res["versions"]["jax"]
     assert res["timing"]["mpq_compile_s"] > 0 and res["timing"]["wall_s"] > 0
     rows = (out / "curves.csv").read_text().splitlines()
-    assert rows[0].startswith("method,seed,env_step,reward,lambda")
+    assert rows[0].startswith("method,seed,env_step,reward,success_rate,lambda")
+    assert "success_final_mean" not in mpq  # cartpole defines no success
     # mpq and ppo: 2 seeds x 3 validations each; the two MPPI baselines: 2 seeds x 1
     assert len(rows) == 1 + 2 * 3 + 2 * 3 + 2 * 2
     assert (out / "curves.png").stat().st_size > 10_000
@@ -79,3 +82,21 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     again = run(*TINY, "--out", str(out))
     assert again.returncode == 2 and "refusing to overwrite" in again.stderr
     assert (out / "results.json").read_text() == before
+
+
+def test_tiny_peg_run_reports_success_rate(tmp_path):
+    """A task with a success criterion: success rates in results.json, curves.csv and the table."""
+    out = tmp_path / "peg"
+    r = run("--env", "peg", "--methods", "mppi-true,mppi-biased", "--seeds", "1",
+            "--eval-episodes", "2", "--particles", "4", "--horizon", "2", "--episode-length", "10",
+            "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    for m in ("mppi-true", "mppi-biased"):
+        rate = res["methods"][m]["success_final_mean"]
+        assert 0.0 <= rate <= 1.0
+    assert res["methods"]["mppi-biased"]["planner_bias"] == -1.0  # the noiseless-sensor model
+    rows = (out / "curves.csv").read_text().splitlines()
+    assert all(row.split(",")[4] != "" for row in rows[1:])  # success_rate filled in
+    assert "final success" in r.stdout
+    assert (out / "curves.png").stat().st_size > 10_000
