@@ -1,0 +1,106 @@
+#!/usr/bin/env python
+"""Per-step cost of each task's model: a particles x horizon batch under MJX vs C MuJoCo.
+
+For each task it times, round-robin in one process (``planner_step.interleaved``):
+
+- ``mjx``: ``jit(vmap(scan(env.step)))`` over K action sequences of H control steps from a start
+  state (physics, all substeps, and the task's cost);
+- ``c_1t`` / ``c_2t``: ``mujoco.rollout`` of the same K x H x substeps physics steps, 1 and 2
+  threads, on the same (patched) ``MjModel``.
+
+Compile time is reported apart from the steady state (median of --repeats). Prints a table and
+writes JSON (--out).
+
+    python benchmarks/task_step.py                              # the paper's K and H per task
+    python benchmarks/task_step.py --envs pen --particles 16 --horizon 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-mass": (100, 20), "pen": (100, 32)}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["cartpole", "peg", "pen"],
+                   help="tasks to time (cartpole, peg, peg-mass, pen)")
+    p.add_argument("--particles", type=int, default=None,
+                   help="K sequences per batch [default: the paper's per task]")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="H control steps per sequence [default: the paper's per task]")
+    p.add_argument("--repeats", type=int, default=5, help="timed calls per variant (median)")
+    p.add_argument("--out", default="benchmarks/results/task_step.json", help="JSON output path")
+    args = p.parse_args(argv)
+    bad = [e for e in args.envs if e not in PAPER]
+    if bad:
+        p.error(f"unknown env(s) {', '.join(bad)}; valid: {', '.join(PAPER)}")
+    if (args.particles is not None and args.particles < 1) or (args.horizon is not None
+                                                               and args.horizon < 1):
+        p.error("--particles and --horizon must be >= 1")
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from planner_step import c_floor_fn, compile_all, interleaved
+
+    import mpqjax.envs as envs
+
+    rows = []
+    for name in args.envs:
+        env = envs.make(name)
+        K = args.particles or PAPER[name][0]
+        H = args.horizon or PAPER[name][1]
+        m = env.mj_model
+        substeps = int(round(getattr(sys.modules[type(env).__module__], "SUBSTEPS", 1)))
+        model = env.nominal_model()
+        state = env.reset(jax.random.PRNGKey(0), model)
+        actions = jax.random.uniform(jax.random.PRNGKey(1), (K, H, env.action_dim),
+                                     minval=-1.0, maxval=1.0)
+
+        def rollout(model, state, actions):
+            def one(acts):
+                return jax.lax.scan(lambda s, a: env.step(model, s, a), state, acts)[1]
+            return jax.vmap(one)(actions)
+
+        compiled, secs = compile_all({"mjx": (rollout, (model, state, actions))})
+        fn, fargs = compiled["mjx"]
+        calls = {"mjx": lambda: fn(*fargs)}
+        closers = []
+        for nt in (1, 2):
+            call, r = c_floor_fn(env, K, H * substeps, nt)
+            calls[f"c_{nt}t"] = call
+            closers.append(r)
+        med = interleaved(calls, args.repeats)
+        for r in closers:
+            r.close()
+        physics = K * H * substeps
+        row = {"env": name, "particles": K, "horizon": H, "substeps": substeps,
+               "nv": int(m.nv), "npair": int(m.npair), "compile_s": secs["mjx"],
+               **{f"{k}_ms": 1e3 * v for k, v in med.items()},
+               "mjx_us_per_physics_step": 1e6 * med["mjx"] / physics,
+               "c_1t_us_per_physics_step": 1e6 * med["c_1t"] / physics,
+               "mjx_over_c_1t": med["mjx"] / med["c_1t"], "mjx_over_c_2t": med["mjx"] / med["c_2t"]}
+        rows.append(row)
+        print(f"{name:<9} K={K:<4} H={H:<3} x{substeps} substeps: MJX {row['mjx_ms']:9.1f} ms "
+              f"({row['mjx_us_per_physics_step']:6.1f} us/step), C 1t {row['c_1t_ms']:8.1f} ms "
+              f"({row['c_1t_us_per_physics_step']:5.1f} us/step), C 2t {row['c_2t_ms']:8.1f} ms; "
+              f"MJX/C1t {row['mjx_over_c_1t']:5.2f}x, MJX/C2t {row['mjx_over_c_2t']:5.2f}x; "
+              f"compile {row['compile_s']:.1f} s", flush=True)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"rows": rows, "backend": jax.default_backend(),
+                   "devices": [str(d) for d in jax.devices()], "repeats": args.repeats}, f,
+                  indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
