@@ -130,6 +130,9 @@ def test_success_is_orientation_within_threshold(pen):
     s = env.reset(jax.random.PRNGKey(3), model)
     axis = env.pen_pose(s)[1]
     assert bool(env.in_success(model, s._replace(goal=axis)))
-    tilted = axis + jnp.array([0.4, 0.0, 0.0])
-    assert not bool(env.in_success(model, s._replace(goal=tilted / jnp.linalg.norm(tilted))))
+    side = jnp.cross(axis, jnp.array([0.0, 1.0, 0.0]))
+    side = side / jnp.linalg.norm(side)
+    for angle, inside in ((0.30, True), (0.33, False)):  # cos 0.30 = 0.955, cos 0.33 = 0.946
+        goal = jnp.cos(angle) * axis + jnp.sin(angle) * side
+        assert bool(env.in_success(model, s._replace(goal=goal))) == inside
     assert env.success_steps == 20
