@@ -6,7 +6,9 @@ and then recomputes every producer per element of every consumer: each level's q
 rebuilt for each of the 4 components of the next, so the cost grows about 4x per level of depth.
 Measured here for our 7-DOF peg arm (10 bodies deep), one ``mjx.step`` of a batch of 100 took
 2149 ms; with an ``optimization_barrier`` on the carry between levels, 2.3 ms (and the
-kinematics alone of 10 states 89 ms -> 0.22 ms). Shallow trees (the cartpole) are unaffected.
+kinematics alone of 10 states 89 ms -> 0.22 ms). Trees shallower than ``MIN_DEPTH`` are left
+as they are (for the cartpole, depth 2, barriers measured within timing noise: 0.92-1.06x in A/A
+and A/B runs).
 
 The barrier is an identity, so results are bit-identical; it only stops XLA fusing across levels.
 ``apply()`` is idempotent and is called by ``mpqjax.envs.base.import_mjx``.
@@ -17,6 +19,19 @@ from __future__ import annotations
 import jax
 
 _APPLIED = False
+# Below this depth the recomputation is small (it grows ~4^depth), so shallow models (cartpole,
+# depth 2) keep MJX's own code path untouched.
+MIN_DEPTH = 4
+
+
+def tree_depth(m) -> int:
+    """Levels of the body tree below the world (``body_parentid`` is static NumPy)."""
+    import numpy as np
+    parent = np.asarray(m.body_parentid)
+    depth = np.zeros(len(parent), int)
+    for b in range(1, len(parent)):
+        depth[b] = depth[parent[b]] + 1
+    return int(depth.max(initial=0))
 
 
 def apply() -> None:
@@ -29,6 +44,9 @@ def apply() -> None:
     original = scan.body_tree
 
     def body_tree(m, f, in_types, out_types, *args, **kwargs):
+        if tree_depth(m) < MIN_DEPTH:
+            return original(m, f, in_types, out_types, *args, **kwargs)
+
         def level(carry, *a):
             if carry is not None:
                 carry = jax.lax.optimization_barrier(carry)
