@@ -112,7 +112,7 @@ def build_spec(path: str | None = None, iterations: int = 2, ls_iterations: int 
     # A tendon limit that the joint limits already imply can never be active, but MJX-JAX
     # reserves a constraint row for every limited tendon: drop those (exact, checked per tendon
     # on the joint box), keep the real couplings (e.g. T_FFJ1c, FFJ0 with FFJ1).
-    for t, name in enumerate(redundant_tendon_limits(shipped)):
+    for name in redundant_tendon_limits(shipped):
         spec.tendon(name).limited = False
     opt = spec.option
     opt.iterations, opt.ls_iterations, opt.noslip_iterations = iterations, ls_iterations, 0
