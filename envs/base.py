@@ -84,6 +84,7 @@ class Env(abc.ABC):
     action_high: np.ndarray
     defaults: TaskDefaults
     success_steps: Optional[int] = None
+    substeps: int = 1  # MuJoCo steps per control step (for benchmarks against C MuJoCo)
     bias_range: tuple[Optional[float], Optional[float]] = (-1.0, None)
     bias_low_inclusive: bool = False
     bias_meaning: str = "the planner's masses x (1 + b)"

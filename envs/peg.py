@@ -85,6 +85,7 @@ class PegInsertion(Env):
     action_dim = 7
     episode_length = 75
     success_steps = 5
+    substeps = SUBSTEPS
     action_low = -np.ones(7, np.float32)
     action_high = np.ones(7, np.float32)
 

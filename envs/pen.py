@@ -174,6 +174,7 @@ class InHandPen(Env):
     action_dim = 24
     episode_length = 75
     success_steps = 20
+    substeps = SUBSTEPS
     bias_meaning = "the planner's pen mass, inertia and friction x (1 + b)"
     action_low = -np.ones(24, np.float32)
     action_high = np.ones(24, np.float32)
