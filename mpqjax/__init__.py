@@ -8,6 +8,7 @@ Modules (one concept each):
   schedule    lambda schedules
   train       the learning loop (``make_train``)
   evaluate    the validation protocol
+  sharding    the planner's particles split over devices (CPU cores made devices)
   checkpoint  orbax checkpoints of a run (import it explicitly)
   brax_env    a task as a Brax Env; ppo: the Brax PPO baseline (import explicitly: they load brax)
   validate    range checks for configs
@@ -26,8 +27,9 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "envs"))
         and _os.path.isfile(_os.path.join(_root, "pyproject.toml"))):
     __path__.append(_root)
 
-from mpqjax import blend, buffer, evaluate, mppi, q_network, schedule, train
+from mpqjax import blend, buffer, evaluate, mppi, q_network, schedule, sharding, train
 from mpqjax.blend import blended_q
 
 __version__ = "0.1.0"
-__all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_network", "schedule", "train"]
+__all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_network", "schedule",
+           "sharding", "train"]

@@ -55,6 +55,11 @@ class MPPIConfig:
       iterations: MPPI iterations per real step (the paper uses 1).
       zero_particle: add one extra particle with the all-zero action sequence (K + 1 in all).
       value_mode: "softmin" (free energy) or "mean" (weighted mean of S) for the state value.
+      particle_axis: name of a ``jax.shard_map`` mesh axis to split the particles over (see
+        ``mpqjax.sharding``): every device samples the same K particles, rolls out and scores
+        its contiguous share, and one ``psum`` assembles the K scores, so the plan is the
+        unsplit one (to float rounding: XLA may fuse the two programs differently). None: all
+        particles on the current device.
     """
 
     horizon: int = 32
@@ -63,6 +68,7 @@ class MPPIConfig:
     iterations: int = 1
     zero_particle: bool = False
     value_mode: str = "softmin"
+    particle_axis: Optional[str] = None
 
     def __post_init__(self):
         check_positive_ints("MPPIConfig", self,
@@ -213,6 +219,29 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
     return costs, q.astype(costs.dtype)
 
 
+def _score_particles(score: Callable[[jax.Array], jax.Array], actions: jax.Array,
+                     axis: Optional[str]) -> jax.Array:
+    """``vmap(score)(actions)`` for actions [N, H, A] -> [N], optionally split over mesh ``axis``.
+
+    Split: device i of n scores particles [i m, (i + 1) m) with m = ceil(N / n) (the last share is
+    padded with copies of particle 0, whose scores are dropped) and writes them into zeros [n m];
+    the psum of those adds only zeros to each score, so it is exact and leaves the scores
+    replicated on every device.
+    """
+    if axis is None:
+        return jax.vmap(score)(actions)
+    n = jax.lax.axis_size(axis)
+    total = actions.shape[0]
+    share = -(-total // n)
+    if share * n > total:
+        pad = jnp.broadcast_to(actions[:1], (share * n - total,) + actions.shape[1:])
+        actions = jnp.concatenate([actions, pad], axis=0)
+    start = jax.lax.axis_index(axis) * share
+    mine = jax.vmap(score)(jax.lax.dynamic_slice_in_dim(actions, start, share))
+    placed = jax.lax.dynamic_update_slice_in_dim(jnp.zeros((share * n,), mine.dtype), mine, start, 0)
+    return jax.lax.psum(placed, axis)[:total]
+
+
 def weights(scores: jax.Array, temperature: jax.Array) -> jax.Array:
     """MPPI weights softmax(-(S - min S) / beta). scores: [K] -> [K], summing to one.
 
@@ -262,6 +291,18 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
     chex.assert_shape(params.action_high, (adim,))
     std = jnp.sqrt(jnp.broadcast_to(params.variance, (adim,)))
 
+    if config.particle_axis is not None:
+        try:
+            jax.lax.axis_size(config.particle_axis)
+        except NameError:
+            raise ValueError(
+                f"MPPIConfig.particle_axis={config.particle_axis!r}: plan must run inside "
+                "jax.shard_map over a mesh with that axis (see mpqjax.sharding)") from None
+        # Each device's rollouts differ, so the scan carry that starts from the (replicated)
+        # state must be typed as varying over the axis for shard_map's checks.
+        state = jax.tree.map(lambda x: jax.lax.pcast(x, (config.particle_axis,), to="varying"),
+                             state)
+
     def score(actions):
         costs, q = rollout(model, state, actions, step_fn, q_fn)
         return blended_q(costs, q, params.discount, params.lambda_)
@@ -274,7 +315,7 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
             zero = jnp.clip(jnp.zeros((1, horizon, adim), mean.dtype),
                             params.action_low, params.action_high)
             actions = jnp.concatenate([actions, zero], axis=0)
-        scores = jax.vmap(score)(actions)
+        scores = _score_particles(score, actions, config.particle_axis)
         w = weights(scores, params.temperature)
         new_mean = ((1.0 - params.step_size) * mean
                     + params.step_size * jnp.tensordot(w, actions, axes=1))
