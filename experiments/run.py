@@ -107,7 +107,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue the interrupted run in DIR from its last checkpoint (taken at "
                         "every validation), with that run's own settings; no other flags but "
-                        "--no-progress")
+                        "--no-progress and --devices (default: the run's own)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split each planning step's particles over (results agree "
+                        "to float rounding for any count). On a CPU each core becomes a JAX device. "
+                        "[default: all cores or GPUs, at most one per 8 particles]; PPO always "
+                        "runs on one device (Brax would re-split its batch)")
     p.add_argument("--tensorboard", action="store_true",
                    help="also write TensorBoard event files to OUT/tensorboard")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
@@ -118,9 +123,11 @@ def parse_args(argv):
     """Parses and checks everything that does not need JAX; raises UsageError."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.devices is not None and args.devices < 1:
+        raise UsageError(f"--devices must be >= 1, got {args.devices}")
     if args.resume is not None:
         others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in
-                  ("--resume", "--no-progress")]
+                  ("--resume", "--no-progress", "--devices")]
         if others:
             raise UsageError(f"--resume uses the run's own settings; drop {' '.join(others)}")
         if not os.path.isdir(args.resume):
@@ -199,6 +206,25 @@ def resolve(args, env):
         raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
 
 
+def planner_devices(args, available):
+    """--devices, or all ``available`` devices but at most one per 8 particles (below that a
+    device's share is too small to pay for the split)."""
+    if args.devices is not None:
+        return args.devices
+    return max(1, min(available, args.particles // 8))
+
+
+def planner_mesh(jax, args):
+    """The mesh the particles are split over, or None for one device; raises UsageError."""
+    from mpqjax import sharding
+    devices = jax.local_devices()
+    n = planner_devices(args, len(devices))
+    if n > len(devices):
+        raise UsageError(f"--devices {n}: this machine has {len(devices)} "
+                         f"{jax.default_backend()} device(s)")
+    return sharding.particle_mesh(devices[:n]) if n > 1 else None
+
+
 def prepare_out(path, env_name):
     if path is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -248,6 +274,10 @@ def main(argv=None) -> int:
     cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Before anything starts JAX's backends (orbax does, in load_resume): on a CPU each core
+    # becomes a device.
+    from mpqjax import sharding
+    sharding.use_cpu_cores(max(args.devices or 1, sharding.available_cores()))
     import jax.numpy as jnp
 
     import mpqjax.envs as envs
@@ -260,6 +290,8 @@ def main(argv=None) -> int:
         else:
             env = envs.make(args.env)
             resolve(args, env)
+        mesh = planner_mesh(jax, args)  # before prepare_out: a bad --devices writes nothing
+        if not args.resume:
             out = prepare_out(args.out, args.env)
             prog = {"format": 1, "args": dict(vars(args), out=out), "methods": {}, "rows": [],
                     "timing": {}, "mpq_history": [], "ppo_done": {}, "ckpt": 0,
@@ -270,7 +302,8 @@ def main(argv=None) -> int:
 
     d = env.defaults
     plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
-                               action_dim=env.action_dim, iterations=args.iterations)
+                               action_dim=env.action_dim, iterations=args.iterations,
+                               particle_axis=sharding.AXIS if mesh is not None else None)
     cfg = train.TrainConfig(
         mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
         updates_per_step=args.updates_per_step, total_steps=args.steps, eval_every=args.eval_every,
@@ -281,7 +314,9 @@ def main(argv=None) -> int:
         temperature=args.temperature, variance=args.variance, step_size=d.step_size,
         filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=args.bias, env=env)
     seeds = list(range(args.seed, args.seed + args.seeds))
-    ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=seeds, out=out, prog=prog,
+    # Everything runs replicated on the mesh's devices, which split only the particles.
+    split = (lambda fn: sharding.replicated(fn, mesh)) if mesh is not None else (lambda fn: fn)
+    ctx = dict(env=env, args=args, cfg=cfg, hp=hp, seeds=seeds, out=out, prog=prog, split=split,
                starts=evaluate.validation_starts(env, args.eval_episodes), writer=None,
                keys=jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)), stop=None,
                ckpt_dir=os.path.join(out, "checkpoints"), checkpoint=checkpoint)
@@ -316,7 +351,8 @@ def main(argv=None) -> int:
                   filter_coeffs=list(d.filter_coeffs), q_hidden=list(cfg.q_hidden),
                   value_mode=plan_cfg.value_mode,
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
-    results = {"env": args.env, "config": config, "versions": versions(), "machine": machine(jax),
+    results = {"env": args.env, "config": config, "versions": versions(),
+               "machine": dict(machine(jax), planner_devices=1 if mesh is None else mesh.size),
                "methods": methods, "timing": prog["timing"]}
     if "mppi-true" in methods:
         results["sample_efficiency"] = sample_efficiency(methods)
@@ -401,6 +437,9 @@ def load_resume(cli_args):
     args = argparse.Namespace(**prog["args"])
     args.resume = out
     args.no_progress = cli_args.no_progress
+    # By default the run's own device count, so a resumed run repeats its rounding bit for bit.
+    if cli_args.devices is not None:
+        args.devices = cli_args.devices
     return args, prog, out
 
 
@@ -464,7 +503,7 @@ def run_mppi(ctx, baselines):
                   (None, 0))
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(ctx["keys"])
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(eval_keys, hp_b).compile()
+    compiled = jax.jit(ctx["split"](fn)).lower(eval_keys, hp_b).compile()
     prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     result = jax.device_get(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
@@ -515,9 +554,10 @@ def run_mpq(ctx):
 
     args, cfg, hp, starts, prog = ctx["args"], ctx["cfg"], ctx["hp"], ctx["starts"], ctx["prog"]
     trainer = train.make_train(ctx["env"], cfg)
-    init_fn = jax.jit(jax.vmap(trainer.init, (0, None)))
+    init_fn = jax.jit(ctx["split"](jax.vmap(trainer.init, (0, None))))
     # One program for every block; do_train=False gives the validation at env step 0.
-    block_fn = jax.jit(jax.vmap(trainer.train_block, (0, None, None, None)), donate_argnums=0)
+    block_fn = jax.jit(ctx["split"](jax.vmap(trainer.train_block, (0, None, None, None))),
+                       donate_argnums=0)
     t0 = time.perf_counter()
     state = init_fn(ctx["keys"], hp)
     block_c = block_fn.lower(state, hp, starts, jnp.bool_(True)).compile()

@@ -50,6 +50,9 @@ class PPOConfig:
     learning_rate: float = 3e-4
     entropy_cost: float = 1e-2
     num_updates_per_batch: int = 4
+    # One device keeps the batch split (and so the results) independent of how many devices the
+    # machine shows (the experiments make every CPU core a device); None is Brax's "all".
+    max_devices_per_host: Optional[int] = 1
 
     def __post_init__(self):
         check_positive_ints("PPOConfig", self, ("num_envs", "unroll_length", "batch_size",
@@ -167,6 +170,7 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
         num_updates_per_batch=config.num_updates_per_batch,
         network_factory=network_factory,
         seed=seed,
+        max_devices_per_host=config.max_devices_per_host,
         policy_params_fn=policy_params_fn,
     )
     # epoch_times[0] is the set-up before the first validation; [1] includes compiling the epoch.

@@ -11,7 +11,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = os.path.join(ROOT, "experiments", "run.py")
 TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-        "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--no-progress"]
+        "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--devices", "2", "--no-progress"]
 
 
 def run(*args, timeout=600):
@@ -26,7 +26,7 @@ def test_help_explains_every_flag():
     assert r.returncode == 0
     for flag in ("--env", "--methods", "--steps", "--seeds", "--eval-every", "--eval-episodes",
                  "--lambda", "--lambda-final", "--horizon", "--particles", "--bias", "--out",
-                 "--tensorboard", "--exact-targets"):
+                 "--tensorboard", "--exact-targets", "--devices"):
         assert flag in r.stdout
 
 
@@ -45,6 +45,7 @@ def test_help_explains_every_flag():
     (["--ppo-steps", "10000", "--ppo-eval-every", "4000"], "must divide --ppo-steps"),
     (["--no-such-flag"], "unrecognized arguments"),
     (["--steps", "ten"], "invalid int value"),
+    (["--devices", "0"], "--devices must be >= 1"),
 ])
 def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
     r = run(*args, "--out", str(tmp_path / "o"))
@@ -69,6 +70,7 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     mpq = res["methods"]["mpq"]
     assert len(mpq["per_seed_final"]) == 2 and mpq["curve_steps"] == [0, 4, 8]
     assert res["config"]["horizon"] == 4 and res["versions"]["jax"]
+    assert res["machine"]["planner_devices"] == 2  # the particles were split over 2 devices
     assert res["timing"]["mpq_compile_s"] > 0 and res["timing"]["wall_s"] > 0
     rows = (out / "curves.csv").read_text().splitlines()
     assert rows[0].startswith("method,seed,env_step,reward,success_rate,lambda")
@@ -89,7 +91,7 @@ def test_tiny_peg_run_reports_success_rate(tmp_path):
     out = tmp_path / "peg"
     r = run("--env", "peg", "--methods", "mppi-true,mppi-biased", "--seeds", "1",
             "--eval-episodes", "2", "--particles", "4", "--horizon", "2", "--episode-length", "10",
-            "--no-progress", "--out", str(out))
+            "--devices", "2", "--no-progress", "--out", str(out))
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())
     for m in ("mppi-true", "mppi-biased"):
