@@ -56,6 +56,23 @@ def interleaved(calls, repeats):
     return {name: statistics.median(t) for name, t in times.items()}
 
 
+def split_variants(jax, devices):
+    """{"one": (None, identity)} plus, with more than one device, {"split": (axis, wrap)}: the
+    particle axis name for ``MPPIConfig`` and the ``shard_map`` wrapper of ``mpqjax.sharding``.
+
+    Call before JAX starts its backends: on a CPU it makes ``devices`` (default: all cores) JAX
+    devices.
+    """
+    from mpqjax import sharding
+    sharding.use_cpu_cores(devices)
+    n = min(devices or len(jax.local_devices()), len(jax.local_devices()))
+    variants = {"one": (None, lambda fn: fn)}
+    if n > 1:
+        mesh = sharding.particle_mesh(jax.local_devices()[:n])
+        variants["split"] = (sharding.AXIS, lambda fn: sharding.replicated(fn, mesh))
+    return variants
+
+
 def c_floor_fn(env, n_seq, horizon, nthread):
     """A zero-argument callable running ``mujoco.rollout`` of n_seq x horizon model steps, and
     the Rollout object to close afterwards."""
@@ -83,16 +100,22 @@ def main(argv=None):
     p.add_argument("--particles", type=int, nargs="+", default=[60], help="particles K")
     p.add_argument("--horizon", type=int, nargs="+", default=[32], help="horizons H")
     p.add_argument("--repeats", type=int, default=30, help="timed repeats (median reported)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="also time the MPQ step and the bare rollout with the particles split "
+                        "over this many devices (CPU: cores made devices) [default: all cores]; "
+                        "1 = one device only")
     p.add_argument("--out", default="benchmarks/results/planner_step.json", help="JSON output")
     args = p.parse_args(argv)
-    if min(args.seeds + args.particles + args.horizon + [args.repeats]) < 1:
+    if min(args.seeds + args.particles + args.horizon + [args.repeats, args.devices or 1]) < 1:
         print("planner_step.py: error: sizes must be >= 1", file=sys.stderr)
         return 2
 
     import jax
+    variants = split_variants(jax, args.devices)
+    import dataclasses
     import jax.numpy as jnp
     import mpqjax.envs as envs
-    from mpqjax import mppi, q_network
+    from mpqjax import mppi, q_network, sharding
     from mpqjax.envs.base import import_mjx
     mjx = import_mjx()
 
@@ -128,19 +151,31 @@ def main(argv=None):
                         return jax.lax.scan(body, d, a_seq)[1]
                     return jax.vmap(lambda s, a: jax.vmap(one, (None, 0))(s, a))(states, acts)
 
-                def plan(use_q):
+                def plan(use_q, c=cfg):
                     def f(ks, ps, states):
                         return jax.vmap(lambda k, p_, s: mppi.plan(
-                            k, cfg, params, p_, biased, s, env.step, q_fn if use_q else None))(
+                            k, c, params, p_, biased, s, env.step, q_fn if use_q else None))(
                                 ks, ps, states)
                     return f
 
-                row = {"seeds": S, "particles": K, "horizon": H, "model_steps": S * K * H}
-                compiled, secs = compile_all({
+                fns = {
                     "mjx_rollout": (bare, (starts, actions)),
                     "mjx_data_rollout": (bare_data, (starts, actions)),
                     "mppi": (plan(False), (keys, plan_states, starts)),
-                    "mpq": (plan(True), (keys, plan_states, starts))})
+                    "mpq": (plan(True), (keys, plan_states, starts))}
+                if "split" in variants:
+                    from jax.sharding import PartitionSpec as P
+                    axis, wrap = variants["split"]
+                    mesh = sharding.particle_mesh(jax.local_devices()[:args.devices or None])
+                    # The bare rollout, its K sequences divided between the devices.
+                    fns["mjx_rollout_split"] = (jax.shard_map(
+                        bare, mesh=mesh, in_specs=(P(), P(None, axis)),
+                        out_specs=P(None, axis), check_vma=False), (starts, actions))
+                    fns["mpq_split"] = (wrap(plan(True, dataclasses.replace(
+                        cfg, particle_axis=axis))), (keys, plan_states, starts))
+
+                row = {"seeds": S, "particles": K, "horizon": H, "model_steps": S * K * H}
+                compiled, secs = compile_all(fns)
                 calls = {n: (lambda c=c, a=a: c(*a)) for n, (c, a) in compiled.items()}
                 pools = []
                 for nt in (1, 2):
@@ -156,13 +191,22 @@ def main(argv=None):
                     row[f"{name}_compile_s"] = c
                 row["mpq_over_rollout"] = row["mpq_ms"] / row["mjx_rollout_ms"]
                 row["mpq_over_c_1t"] = row["mpq_ms"] / row["c_rollout_1t_ms"]
+                split_msg = ""
+                if "mpq_split_ms" in row:
+                    row["mpq_split_over_rollout_split"] = (row["mpq_split_ms"]
+                                                           / row["mjx_rollout_split_ms"])
+                    row["mpq_split_over_c_2t"] = row["mpq_split_ms"] / row["c_rollout_2t_ms"]
+                    split_msg = (f" | split: rollout {row['mjx_rollout_split_ms']:.2f} ms, mpq "
+                                 f"{row['mpq_split_ms']:.2f} ms "
+                                 f"({row['mpq_split_over_rollout_split']:.2f}x, "
+                                 f"{row['mpq_split_over_c_2t']:.2f}x C 2t)")
                 rows.append(row)
                 print(f"S={S:2d} K={K:4d} H={H:3d}: rollout {row['mjx_rollout_ms']:7.2f} ms | "
                       f"mppi {row['mppi_ms']:7.2f} | mpq {row['mpq_ms']:7.2f} "
                       f"({row['mpq_over_rollout']:.2f}x rollout) | C 1t {row['c_rollout_1t_ms']:6.2f} "
                       f"2t {row['c_rollout_2t_ms']:6.2f} ({row['mpq_over_c_1t']:.2f}x C 1t) | "
                       f"compile mpq {row['mpq_compile_s']:.1f} s | full-Data rollout "
-                      f"{row['mjx_data_rollout_ms']:.2f} ms", flush=True)
+                      f"{row['mjx_data_rollout_ms']:.2f} ms{split_msg}", flush=True)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],

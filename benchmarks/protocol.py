@@ -14,6 +14,10 @@ program once (reported as compile time), then times, median of --repeats:
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
 
+Each is timed twice where the machine has more than one core (or GPU): ``one`` on one device,
+and ``split`` with each planning step's particles split over --devices devices
+(``mpqjax.sharding``; on a CPU the cores are made JAX devices).
+
     python benchmarks/protocol.py                        # S = 1, 3, 8 at the paper's K = 60, H = 32
     python benchmarks/protocol.py --seeds 3 --particles 30 60 120 240 480 --horizon 32
     python benchmarks/protocol.py --seeds 3 --particles 60 --horizon 16 32 64
@@ -32,24 +36,29 @@ import time
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--seeds", type=int, nargs="+", default=[1, 3, 8])
-    p.add_argument("--particles", type=int, nargs="+", default=[60])
-    p.add_argument("--horizon", type=int, nargs="+", default=[32])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 3, 8], help="seed batch sizes S")
+    p.add_argument("--particles", type=int, nargs="+", default=[60], help="particles K")
+    p.add_argument("--horizon", type=int, nargs="+", default=[32], help="horizons H")
     p.add_argument("--scan-steps", type=int, default=200, help="real steps per timed call")
-    p.add_argument("--eval-episodes", type=int, default=30)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--eval-episodes", type=int, default=30, help="episodes per validation")
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats (median reported)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="also time the particles split over this many devices (CPU: cores "
+                        "made devices) [default: all cores]; 1 = one device only")
     p.add_argument("--no-validation", action="store_true", help="skip timing validations")
-    p.add_argument("--out", default="benchmarks/results/protocol.json")
+    p.add_argument("--out", default="benchmarks/results/protocol.json", help="JSON output")
     args = p.parse_args(argv)
-    if min(args.seeds + args.particles + args.horizon + [args.scan_steps, args.repeats]) < 1:
+    sizes = args.seeds + args.particles + args.horizon + [args.scan_steps, args.repeats]
+    if min(sizes + [args.devices or 1]) < 1:
         print("protocol.py: error: sizes must be >= 1", file=sys.stderr)
         return 2
 
     import jax
+    from planner_step import c_floor_fn, interleaved, split_variants
+    variants = split_variants(jax, args.devices)
     import jax.numpy as jnp
     import mpqjax.envs as envs
     from mpqjax import evaluate, mppi, train
-    from planner_step import c_floor_fn, interleaved
 
     env = envs.make("cartpole")
     hp = train.make_hparams()
@@ -58,66 +67,72 @@ def main(argv=None):
     for S in args.seeds:
         for K in args.particles:
             for H in args.horizon:
-                cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=H, num_particles=K),
-                                        total_steps=100_000, eval_every=4000,
-                                        eval_episodes=args.eval_episodes)
-                trainer = train.make_train(env, cfg)
-                keys = jax.random.split(jax.random.PRNGKey(0), S)
-                state = jax.jit(jax.vmap(trainer.init, (0, None)))(keys, hp)
+                row = {"seeds": S, "particles": K, "horizon": H}
+                progs, evals = {}, {}
+                for name, (axis, wrap) in variants.items():
+                    cfg = train.TrainConfig(
+                        mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis),
+                        total_steps=100_000, eval_every=4000, eval_episodes=args.eval_episodes)
+                    trainer = train.make_train(env, cfg)
+                    keys = jax.random.split(jax.random.PRNGKey(0), S)
+                    state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
 
-                def steps(st, h):
-                    return jax.lax.scan(lambda c, _: trainer.train_step(c, h), st, None,
-                                        length=args.scan_steps)[0]
+                    def steps(st, h, trainer=trainer):
+                        return jax.lax.scan(lambda c, _: trainer.train_step(c, h), st, None,
+                                            length=args.scan_steps)[0]
 
-                t0 = time.perf_counter()
-                run = jax.jit(jax.vmap(steps, (0, None))).lower(state, hp).compile()
-                compile_s = time.perf_counter() - t0
-                state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
+                    t0 = time.perf_counter()
+                    run = jax.jit(wrap(jax.vmap(steps, (0, None)))).lower(state, hp).compile()
+                    row[f"{name}_compile_s"] = time.perf_counter() - t0
+                    state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
+                    progs[name] = (lambda run=run, state=state: run(state, hp))
+                    if not args.no_validation:
+                        fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
+                            k, q, jnp.float32(0.8), hp, starts))
+                        t0 = time.perf_counter()
+                        ev = jax.jit(wrap(fn)).lower(keys, state.q.params).compile()
+                        row[f"{name}_validation_compile_s"] = time.perf_counter() - t0
+                        jax.block_until_ready(ev(keys, state.q.params))
+                        evals[name] = (lambda ev=ev, keys=keys, q=state.q.params: ev(keys, q))
                 # Round-robin with the C floor for the same model steps, so load drift on this
-                # shared machine hits both alike.
+                # shared machine hits every variant alike.
                 floor_call, pool = c_floor_fn(env, S * K, H, 2)
                 reps = max(1, args.scan_steps // 20)
-                medians = interleaved({"mpq": lambda: run(state, hp),
-                                       "floor": lambda: [floor_call() for _ in range(reps)]},
-                                      args.repeats)
+                calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)])
+                medians = interleaved(calls, args.repeats)
                 pool.close()
-                step_s = medians["mpq"] / args.scan_steps
                 floor_step = medians["floor"] / reps
-                row = {"seeds": S, "particles": K, "horizon": H, "compile_s": compile_s,
-                       "step_ms": 1e3 * step_s,
-                       "model_steps_per_s": S * K * H / step_s}
                 row["floor_step_ms"] = 1e3 * floor_step
-                row["step_over_floor"] = step_s / floor_step
-                if not args.no_validation:
-                    fn = jax.vmap(lambda k, q: trainer.evaluate(k, q, jnp.float32(0.8), hp, starts))
-                    t0 = time.perf_counter()
-                    ev = jax.jit(fn).lower(keys, state.q.params).compile()
-                    row["validation_compile_s"] = time.perf_counter() - t0
-                    jax.block_until_ready(ev(keys, state.q.params))
-                    t0 = time.perf_counter()
-                    jax.block_until_ready(ev(keys, state.q.params))
-                    val_s = time.perf_counter() - t0
-                    row["validation_s"] = val_s
-                    n_val = cfg.num_blocks + 1
-                    model_steps = S * K * H * (cfg.total_steps + n_val * args.eval_episodes * 100)
-                    predicted = cfg.total_steps * step_s + n_val * val_s
-                    floor_total = model_steps * floor_step / (S * K * H)
-                    row.update(protocol_predicted_s=predicted, protocol_model_steps=model_steps,
-                               protocol_floor_s=floor_total, protocol_over_floor=predicted / floor_total)
+                val = interleaved(evals, 2) if evals else {}
+                msg = f"S={S} K={K:4d} H={H:3d}:"
+                for name in variants:
+                    step_s = medians[name] / args.scan_steps
+                    row.update({f"{name}_step_ms": 1e3 * step_s,
+                                f"{name}_model_steps_per_s": S * K * H / step_s,
+                                f"{name}_step_over_floor": step_s / floor_step})
+                    msg += (f" [{name}] step {1e3 * step_s:6.2f} ms ({step_s / floor_step:.2f}x "
+                            f"C floor), compile {row[name + '_compile_s']:4.1f} s")
+                    if name in val:
+                        n_val = cfg.num_blocks + 1
+                        model_steps = S * K * H * (cfg.total_steps
+                                                   + n_val * args.eval_episodes * 100)
+                        predicted = cfg.total_steps * step_s + n_val * val[name]
+                        floor_total = model_steps * floor_step / (S * K * H)
+                        row.update({f"{name}_validation_s": val[name],
+                                    f"{name}_protocol_predicted_s": predicted,
+                                    "protocol_model_steps": model_steps,
+                                    "protocol_floor_s": floor_total,
+                                    f"{name}_protocol_over_floor": predicted / floor_total})
+                        msg += (f", validation {val[name]:5.1f} s, protocol "
+                                f"{predicted / 60:5.1f} min = {predicted / floor_total:.2f}x floor")
                 rows.append(row)
-                msg = (f"S={S} K={K:4d} H={H:3d}: step {row['step_ms']:7.2f} ms "
-                       f"({row['model_steps_per_s'] / 1e6:.2f} M model steps/s, "
-                       f"{row['step_over_floor']:.2f}x C floor) | compile {compile_s:5.1f} s")
-                if "validation_s" in row:
-                    msg += (f" | validation {row['validation_s']:5.1f} s | protocol "
-                            f"{row['protocol_predicted_s'] / 60:5.1f} min = "
-                            f"{row['protocol_over_floor']:.2f}x floor")
                 print(msg, flush=True)
     rss_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     print(f"peak RSS {rss_gib:.2f} GiB")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"backend": jax.default_backend(), "cpu_count": os.cpu_count(),
+                   "devices": [str(d) for d in jax.devices()], "variants": list(variants),
                    "peak_rss_gib": rss_gib, "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")
     return 0

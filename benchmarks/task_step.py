@@ -5,6 +5,8 @@ For each task it times, round-robin in one process (``planner_step.interleaved``
 
 - ``mjx``: ``jit(vmap(scan(env.step)))`` over K action sequences of H control steps from a start
   state (physics, all substeps, and the task's cost);
+- ``mjx_split``: the same with the K sequences divided between --devices devices (on a CPU, its
+  cores made JAX devices; ``jax.shard_map``), as the planner splits its particles;
 - ``c_1t`` / ``c_2t``: ``mujoco.rollout`` of the same K x H x substeps physics steps, 1 and 2
   threads, on the same (patched) ``MjModel``.
 
@@ -36,6 +38,9 @@ def main(argv=None):
     p.add_argument("--horizon", type=int, default=None,
                    help="H control steps per sequence [default: the paper's per task]")
     p.add_argument("--repeats", type=int, default=5, help="timed calls per variant (median)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices for mjx_split (CPU: cores made devices) [default: all cores]; "
+                        "1 = no split variant")
     p.add_argument("--out", default="benchmarks/results/task_step.json", help="JSON output path")
     args = p.parse_args(argv)
     bad = [e for e in args.envs if e not in PAPER]
@@ -44,12 +49,15 @@ def main(argv=None):
     if (args.particles is not None and args.particles < 1) or (args.horizon is not None
                                                                and args.horizon < 1):
         p.error("--particles and --horizon must be >= 1")
+    if args.devices is not None and args.devices < 1:
+        p.error("--devices must be >= 1")
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
-    import jax.numpy as jnp
-    import numpy as np
-    from planner_step import c_floor_fn, compile_all, interleaved
+    from planner_step import c_floor_fn, compile_all, interleaved, split_variants
+    split = "split" in split_variants(jax, args.devices)
+    from jax.sharding import PartitionSpec as P
+    from mpqjax import sharding
 
     import mpqjax.envs as envs
 
@@ -70,9 +78,14 @@ def main(argv=None):
                 return jax.lax.scan(lambda s, a: env.step(model, s, a), state, acts)[1]
             return jax.vmap(one)(actions)
 
-        compiled, secs = compile_all({"mjx": (rollout, (model, state, actions))})
-        fn, fargs = compiled["mjx"]
-        calls = {"mjx": lambda: fn(*fargs)}
+        fns = {"mjx": (rollout, (model, state, actions))}
+        mesh = sharding.particle_mesh(jax.local_devices()[:args.devices or None])
+        if split and K % mesh.size == 0:  # shard_map needs equal shares
+            fns["mjx_split"] = (jax.shard_map(
+                rollout, mesh=mesh, in_specs=(P(), P(), P(sharding.AXIS)),
+                out_specs=P(sharding.AXIS), check_vma=False), (model, state, actions))
+        compiled, secs = compile_all(fns)
+        calls = {n: (lambda fn=fn, fargs=fargs: fn(*fargs)) for n, (fn, fargs) in compiled.items()}
         closers = []
         for nt in (1, 2):
             call, r = c_floor_fn(env, K, H * substeps, nt)
@@ -88,12 +101,18 @@ def main(argv=None):
                "mjx_us_per_physics_step": 1e6 * med["mjx"] / physics,
                "c_1t_us_per_physics_step": 1e6 * med["c_1t"] / physics,
                "mjx_over_c_1t": med["mjx"] / med["c_1t"], "mjx_over_c_2t": med["mjx"] / med["c_2t"]}
+        split_msg = ""
+        if "mjx_split" in med:
+            row["mjx_split_over_c_2t"] = med["mjx_split"] / med["c_2t"]
+            row["mjx_split_speedup"] = med["mjx"] / med["mjx_split"]
+            split_msg = (f"; split {row['mjx_split_ms']:.1f} ms ({row['mjx_split_speedup']:.2f}x "
+                         f"faster, {row['mjx_split_over_c_2t']:.2f}x C2t)")
         rows.append(row)
         print(f"{name:<9} K={K:<4} H={H:<3} x{substeps} substeps: MJX {row['mjx_ms']:9.1f} ms "
               f"({row['mjx_us_per_physics_step']:6.1f} us/step), C 1t {row['c_1t_ms']:8.1f} ms "
               f"({row['c_1t_us_per_physics_step']:5.1f} us/step), C 2t {row['c_2t_ms']:8.1f} ms; "
               f"MJX/C1t {row['mjx_over_c_1t']:5.2f}x, MJX/C2t {row['mjx_over_c_2t']:5.2f}x; "
-              f"compile {row['compile_s']:.1f} s", flush=True)
+              f"compile {row['compile_s']:.1f} s{split_msg}", flush=True)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"rows": rows, "backend": jax.default_backend(),
