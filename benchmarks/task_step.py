@@ -56,7 +56,7 @@ def main(argv=None):
     import jax
     from planner_step import c_floor_fn, compile_all, interleaved, split_variants
     split = "split" in split_variants(jax, args.devices)
-    from jax.sharding import PartitionSpec as P
+    from jax.sharding import NamedSharding, PartitionSpec as P
     from mpqjax import sharding
 
     import mpqjax.envs as envs
@@ -83,7 +83,10 @@ def main(argv=None):
         if split and K % mesh.size == 0:  # shard_map needs equal shares
             fns["mjx_split"] = (jax.shard_map(
                 rollout, mesh=mesh, in_specs=(P(), P(), P(sharding.AXIS)),
-                out_specs=P(sharding.AXIS), check_vma=False), (model, state, actions))
+                out_specs=P(sharding.AXIS), check_vma=False),
+                # put_model commits the model to device 0: replicate it (and the start) instead.
+                jax.device_put((model, state, actions), (NamedSharding(mesh, P()),) * 2
+                               + (NamedSharding(mesh, P(sharding.AXIS)),)))
         compiled, secs = compile_all(fns)
         calls = {n: (lambda fn=fn, fargs=fargs: fn(*fargs)) for n, (fn, fargs) in compiled.items()}
         closers = []
