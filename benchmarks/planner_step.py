@@ -57,8 +57,9 @@ def interleaved(calls, repeats):
 
 
 def split_variants(jax, devices):
-    """{"one": (None, identity)} plus, with more than one device, {"split": (axis, wrap)}: the
-    particle axis name for ``MPPIConfig`` and the ``shard_map`` wrapper of ``mpqjax.sharding``.
+    """({"one": (None, identity)} plus, with more than one device, {"split": (axis, wrap)}: the
+    particle axis name for ``MPPIConfig`` and the ``shard_map`` wrapper of ``mpqjax.sharding``;
+    the split's mesh, or None).
 
     Call before JAX starts its backends: on a CPU it makes ``devices`` (default: all cores) JAX
     devices.
@@ -66,11 +67,11 @@ def split_variants(jax, devices):
     from mpqjax import sharding
     sharding.use_cpu_cores(devices)
     n = min(devices or len(jax.local_devices()), len(jax.local_devices()))
-    variants = {"one": (None, lambda fn: fn)}
+    variants, mesh = {"one": (None, lambda fn: fn)}, None
     if n > 1:
         mesh = sharding.particle_mesh(jax.local_devices()[:n])
         variants["split"] = (sharding.AXIS, lambda fn: sharding.replicated(fn, mesh))
-    return variants
+    return variants, mesh
 
 
 def c_floor_fn(env, n_seq, horizon, nthread):
@@ -111,11 +112,11 @@ def main(argv=None):
         return 2
 
     import jax
-    variants = split_variants(jax, args.devices)
+    variants, mesh = split_variants(jax, args.devices)
     import dataclasses
     import jax.numpy as jnp
     import mpqjax.envs as envs
-    from mpqjax import mppi, q_network, sharding
+    from mpqjax import mppi, q_network
     from mpqjax.envs.base import import_mjx
     mjx = import_mjx()
 
@@ -166,7 +167,6 @@ def main(argv=None):
                 if "split" in variants:
                     from jax.sharding import PartitionSpec as P
                     axis, wrap = variants["split"]
-                    mesh = sharding.particle_mesh(jax.local_devices()[:args.devices or None])
                     # The bare rollout, its K sequences divided between the devices.
                     fns["mjx_rollout_split"] = (jax.shard_map(
                         bare, mesh=mesh, in_specs=(P(), P(None, axis)),

@@ -55,7 +55,7 @@ def main(argv=None):
 
     import jax
     from planner_step import c_floor_fn, interleaved, split_variants
-    variants = split_variants(jax, args.devices)
+    variants, _ = split_variants(jax, args.devices)
     import jax.numpy as jnp
     import mpqjax.envs as envs
     from mpqjax import evaluate, mppi, train

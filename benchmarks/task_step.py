@@ -55,7 +55,7 @@ def main(argv=None):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
     from planner_step import c_floor_fn, compile_all, interleaved, split_variants
-    split = "split" in split_variants(jax, args.devices)
+    _, mesh = split_variants(jax, args.devices)
     from jax.sharding import NamedSharding, PartitionSpec as P
     from mpqjax import sharding
 
@@ -79,8 +79,7 @@ def main(argv=None):
             return jax.vmap(one)(actions)
 
         fns = {"mjx": (rollout, (model, state, actions))}
-        mesh = sharding.particle_mesh(jax.local_devices()[:args.devices or None])
-        if split and K % mesh.size == 0:  # shard_map needs equal shares
+        if mesh is not None and K % mesh.size == 0:  # shard_map needs equal shares
             fns["mjx_split"] = (jax.shard_map(
                 rollout, mesh=mesh, in_specs=(P(), P(), P(sharding.AXIS)),
                 out_specs=P(sharding.AXIS), check_vma=False),
