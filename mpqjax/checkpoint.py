@@ -1,18 +1,29 @@
-"""Checkpoints of a run with orbax: an array pytree plus JSON metadata, saved atomically.
+"""Checkpoints of a run with orbax: an array pytree plus JSON metadata, saved atomically and
+sealed by a digest.
 
 Orbax writes each checkpoint to a temporary directory and renames it when complete, so a process
-killed mid-save leaves the previous checkpoint intact; ``restore`` only ever sees finished ones.
+killed mid-save leaves the previous checkpoint intact. That protects against a half-written
+checkpoint, not against one damaged later (a flipped bit, a truncated file, an edited JSON):
+orbax would restore such a file and the run would go on from wrong numbers. So ``save`` then
+writes ``DIGEST`` (SHA-256 of every file of the checkpoint, names and bytes) into it, last: a
+checkpoint without a valid digest is incomplete or damaged, and ``verify`` says which. Callers
+``verify`` before they restore (``newest_valid`` walks back to the newest good one).
+
 The array pytree is restored into the structure of a template (e.g. a freshly initialised
 ``TrainState``), so NamedTuples, flax parameter dicts and optax states come back as they were.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from typing import Any, Optional
 
 import jax
 import orbax.checkpoint as ocp
+
+DIGEST = "mpqjax_digest.json"
 
 
 def _manager(directory: str, keep: int = 2) -> ocp.CheckpointManager:
@@ -21,16 +32,79 @@ def _manager(directory: str, keep: int = 2) -> ocp.CheckpointManager:
     return ocp.CheckpointManager(os.path.abspath(directory), options=options)
 
 
-def save(directory: str, step: int, state: Any, metadata: dict) -> None:
-    """Saves ``state`` (array pytree) and ``metadata`` (JSON-able) as checkpoint ``step``."""
-    with _manager(directory) as mngr:
+def tree_digest(folder: str, exclude: tuple[str, ...] = (DIGEST,)) -> str:
+    """SHA-256 over every file under ``folder`` (relative path, size and bytes, sorted)."""
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in sorted(files):
+            path = os.path.join(root, name)
+            rel = os.path.relpath(path, folder)
+            if rel in exclude:
+                continue
+            h.update(rel.encode() + b"\0" + str(os.path.getsize(path)).encode() + b"\0")
+            with open(path, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
+def save(directory: str, step: int, state: Any, metadata: dict, keep: int = 2) -> None:
+    """Saves ``state`` (array pytree) and ``metadata`` (JSON-able) as checkpoint ``step``,
+    keeping the newest ``keep``; the digest is written last."""
+    with _manager(directory, keep) as mngr:
         mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
                                                 meta=ocp.args.JsonSave(metadata)))
         mngr.wait_until_finished()
+    folder = step_dir(directory, step)
+    tmp = os.path.join(folder, DIGEST + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump({"sha256": tree_digest(folder, (DIGEST, DIGEST + ".tmp"))}, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, os.path.join(folder, DIGEST))
+
+
+def step_dir(directory: str, step: int) -> str:
+    return os.path.join(os.path.abspath(directory), str(step))
+
+
+def steps(directory: str) -> list[int]:
+    """Every checkpoint step found in ``directory``, newest first (complete or not)."""
+    if not os.path.isdir(directory):
+        return []
+    return sorted((int(n) for n in os.listdir(directory)
+                   if n.isdigit() and os.path.isdir(os.path.join(directory, n))), reverse=True)
+
+
+def verify(directory: str, step: int) -> Optional[str]:
+    """None if checkpoint ``step`` is complete and unchanged, else why not (one phrase)."""
+    folder = step_dir(directory, step)
+    try:
+        with open(os.path.join(folder, DIGEST)) as f:
+            want = json.load(f)["sha256"]
+    except FileNotFoundError:
+        return "it has no digest (incomplete)"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "its digest file is unreadable"
+    if tree_digest(folder, (DIGEST, DIGEST + ".tmp")) != want:
+        return "its files do not match its digest (damaged)"
+    return None
+
+
+def newest_valid(directory: str) -> tuple[Optional[int], list[tuple[int, str]]]:
+    """(newest step that passes ``verify`` or None, [(step, reason) of newer ones that fail])."""
+    failed = []
+    for step in steps(directory):
+        reason = verify(directory, step)
+        if reason is None:
+            return step, failed
+        failed.append((step, reason))
+    return None, failed
 
 
 def latest_step(directory: str) -> Optional[int]:
-    """The newest complete checkpoint's step, or None."""
+    """The newest complete checkpoint's step (by orbax's account; not verified), or None."""
     if not os.path.isdir(directory):
         return None
     with _manager(directory) as mngr:

@@ -1,0 +1,252 @@
+#!/usr/bin/env python
+"""The paper's experiments, one command per panel (Fig. 2a-g on cartpole, Fig. 3 on pen and peg).
+
+    python experiments/figures.py --list
+    python experiments/figures.py decay-h32                 # the paper's protocol (100k steps)
+    python experiments/figures.py fixed-lambda --scale 0.2  # 20k steps: marked as reduced
+    python experiments/figures.py --resume runs/fig-decay-h32-<time>
+
+Each panel (experiments/harness/panels.py) is a list of programs, one per static setting (task,
+H, K); a program's grid of traced values (λ0, λF, b) runs vmapped with the seeds, as one compile.
+Writes figure.png (the panel, mean ± s.e. over seeds), results.json, curves.csv and SHA256SUMS to
+--out, and below it one run folder per program (run.py's files and checkpoints), so a figure
+killed at any point resumes with --resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from harness import cli, figure_report, panels, runner, store  # noqa: E402
+
+SPEC = "figure.json"
+
+
+def build_parser():
+    p = cli.Parser(
+        prog="figures.py",
+        description="Runs one panel of the paper's experiments: every curve of the panel as "
+                    "MPQ(λ) over 3 seeds on the same 30 fixed validation starts, with its MPPI "
+                    "baselines (and PPO where the paper draws it). Ctrl-C checkpoints after "
+                    "the current block; --resume continues.",
+        formatter_class=cli.HelpFormatter)
+    p.add_argument("name", nargs="?", help="the panel to run (see --list)")
+    p.add_argument("--list", action="store_true", help="list the panels, their paper figure "
+                   "and claim, and exit")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="fraction of the paper's training steps (and so of its validations), "
+                        "in (0, 1]; every other setting stays the paper's. Below 1 every output "
+                        "and the plot's title say it is not the paper's protocol")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per curve")
+    p.add_argument("--no-ppo", action="store_true",
+                   help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
+                        "steps per seed at scale 1: about 15 min per seed on a 2-core CPU)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a size of every program, for smoke tests and what-ifs: "
+                        + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
+                        "every output and the plot's title, as not the paper's protocol")
+    cli.add_session_arguments(p, "fig-NAME")
+    return p
+
+
+SETTABLE = ("steps", "eval_every", "eval_episodes", "episode_length", "particles", "batch_size",
+            "buffer_size", "ppo_steps", "ppo_eval_every")
+
+
+def parse_sets(items):
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in SETTABLE:
+            raise cli.UsageError(f"--set {item}: expected KEY=VALUE with KEY one of "
+                                 f"{', '.join(SETTABLE)}")
+        try:
+            out[key] = int(value)
+        except ValueError:
+            raise cli.UsageError(f"--set {item}: {value!r} is not an integer")
+    return out
+
+
+def parse_args(argv):
+    args = build_parser().parse_args(argv)
+    cli.check_session(args, argv)
+    if args.list or args.resume:
+        if args.name and args.resume:
+            raise cli.UsageError("--resume uses the figure's own settings; drop the panel name")
+        return args
+    if not args.name:
+        raise cli.UsageError("name a panel (figures.py --list shows them)")
+    if args.name not in panels.PANELS:
+        raise cli.UsageError(f"unknown panel {args.name!r}; valid: {', '.join(panels.PANELS)}")
+    if not 0.0 < args.scale <= 1.0:
+        raise cli.UsageError(f"--scale must be in (0, 1], got {args.scale}")
+    if args.seeds < 1:
+        raise cli.UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    args.set = parse_sets(args.set)
+    return args
+
+
+def print_list():
+    for p in panels.PANELS.values():
+        n = sum(len(pr.grid) for pr in p.programs)
+        print(f"{p.name:<18} {p.paper:<12} {p.observation:<7} {p.env:<9} "
+              f"{len(p.programs)} program(s), {n} curve(s)")
+        print(f"{'':<18} {p.claim}")
+
+
+# ------------------------------------------------------------------------- the figure's settings
+def spec_text(spec: dict) -> str:
+    body = {k: v for k, v in spec.items() if k != "sha256"}
+    canon = json.dumps(body, sort_keys=True)
+    return json.dumps(dict(body, sha256=hashlib.sha256(canon.encode()).hexdigest()), indent=2)
+
+
+def read_spec(out: str) -> dict:
+    try:
+        spec = json.load(open(os.path.join(out, SPEC)))
+        body = {k: v for k, v in spec.items() if k != "sha256"}
+        ok = spec.get("sha256") == hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    except FileNotFoundError:
+        raise cli.UsageError(f"--resume {out}: no {SPEC} (not a figure folder)")
+    except (OSError, ValueError, AttributeError):
+        ok = False
+    if not ok:
+        raise cli.UsageError(f"--resume {out}: {SPEC} is damaged (it fails its digest); "
+                             "start the figure again in a new folder")
+    return spec
+
+
+def program_args(panel, program, spec, devices, no_progress):
+    """run.py's namespace for one program of the panel, scaled and fully checked."""
+    import mpqjax.envs as envs
+    args = cli.settings_namespace(**program.settings, methods=list(program.methods),
+                                  seeds=spec["seeds"], devices=devices, no_progress=no_progress)
+    env = envs.make(args.env)
+    sets = spec.get("set", {})
+    for k, v in sets.items():
+        setattr(args, k, v)
+    cli.resolve(args, env, list(program.grid))
+    if "steps" not in sets:
+        args.steps = panels.scaled_steps(args.steps, args.eval_every, spec["scale"])
+    if "ppo_steps" not in sets:
+        args.ppo_steps = panels.scaled_steps(args.ppo_steps, args.ppo_eval_every, spec["scale"])
+    cli.resolve(args, env, list(program.grid))
+    return args
+
+
+def programs_of(panel, spec):
+    progs = list(panel.programs)
+    if panel.ppo and spec["ppo"]:
+        default = runner.GridPoint(None, 1.0, 1.0, 0.0)
+        progs.append(panels.Program("ppo", dict(env=panel.env), (default,), ("ppo",)))
+    return progs
+
+
+# ------------------------------------------------------------------------- running
+def run_figure(panel, spec, out, devices, no_progress, resumed):
+    progs = programs_of(panel, spec)
+    plan = [(p, program_args(panel, p, spec, devices, no_progress)) for p in progs]
+    total = sum(runner.model_steps_total(a, list(p.grid)) for p, a in plan)
+    from tqdm import tqdm
+    bar = tqdm(total=total / 1e6, unit="M model steps", desc=panel.name, disable=no_progress,
+               dynamic_ncols=True, smoothing=0.1, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} "
+               "{unit} [{elapsed}<{remaining}{postfix}]")
+    finished = {}
+    try:
+        for p, args in plan:
+            sub = os.path.join(out, p.name)
+            bar.set_postfix_str(p.name, refresh=True)
+            if os.path.isdir(sub) and store.sealed(sub)[0]:
+                finished[p.name] = figure_report.load_run(sub)
+                bar.update(runner.model_steps_total(args, list(p.grid)) / 1e6)
+                continue
+            session = _open(p, args, sub, out, bar, no_progress)
+            runner.install_signal_handlers(session)
+            runner.run_methods(session)
+            runner.finish(session)
+            finished[p.name] = figure_report.load_run(sub)
+    finally:
+        bar.close()
+    return plan, finished
+
+
+def _open(program, args, sub, out, bar, no_progress):
+    on_units = lambda n: bar.update(n / 1e6)
+    common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
+    if os.path.isdir(os.path.join(sub, "checkpoints")) and os.listdir(os.path.join(sub, "checkpoints")):
+        saved, prog, step = store.load_resume(sub, "figures.py")
+        saved.no_progress, saved.devices = no_progress, args.devices
+        session = runner.open_run(saved, runner.grid_of(prog), sub, resume_step=step,
+                                  prog=prog, **common)
+        done = prog["mpq_history"]
+        if done:
+            n_traj = saved.seeds * len(session.grid)
+            bar.update(runner.model_steps_mpq_block(saved, n_traj) * (len(done) - 1) / 1e6)
+        return session
+    if os.path.isdir(sub):  # started but nothing saved: begin it again
+        import shutil
+        shutil.rmtree(sub)
+    return runner.open_run(args, list(program.grid), sub, **common)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = parse_args(argv)
+    except cli.UsageError as e:
+        print(f"figures.py: error: {e}", file=sys.stderr)
+        return 2
+    if args.list:
+        print_list()
+        return 0
+    runner.start_jax(args.devices)
+    try:
+        if args.resume:
+            out = args.resume
+            spec = read_spec(out)
+            if store.sealed(out)[0]:
+                raise cli.UsageError(f"--resume {out}: that figure has finished (results.json exists)")
+            panel = panels.PANELS[spec["name"]]
+        else:
+            panel = panels.PANELS[args.name]
+            spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
+                    "ppo": not args.no_ppo, "set": args.set}
+            for p in programs_of(panel, spec):  # every check before anything compiles
+                program_args(panel, p, spec, args.devices, args.no_progress)
+            out = args.out or store.default_out(f"fig-{panel.name}")
+            store.prepare_out(out)
+            store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
+    except cli.UsageError as e:
+        print(f"figures.py: error: {e}", file=sys.stderr)
+        return 2
+
+    t0 = time.perf_counter()
+    try:
+        plan, finished = run_figure(panel, spec, out, args.devices, args.no_progress,
+                                    bool(args.resume))
+        results = figure_report.write(panel, spec, plan, finished, out)
+    except runner.Stop as e:
+        print(f"figures.py: {e}", file=sys.stderr)
+        return e.code
+    except cli.UsageError as e:  # a program's checkpoints that cannot be resumed
+        print(f"figures.py: error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:
+        print(f"figures.py: {runner.failure_line(None, e)}; the finished programs and the "
+              f"checkpoints are in {out}; resume with: python experiments/figures.py --resume {out}",
+              file=sys.stderr)
+        runner.exit_now(1)
+    figure_report.print_summary(results, out, time.perf_counter() - t0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

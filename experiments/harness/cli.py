@@ -1,0 +1,349 @@
+"""Arguments and every check of the input, before anything compiles.
+
+``build_parser`` is run.py's parser; figures build the same namespace from a panel's settings
+(``settings_namespace``), so both pass through ``resolve``: task defaults filled in, ranges,
+counters that would overflow, and an estimate of the program's memory against the machine's.
+Every failure is a ``UsageError``: one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+METHODS = ("mpq", "mppi-true", "mppi-biased", "ppo")
+INT32_MAX = 2**31 - 1
+
+
+class UsageError(Exception):
+    """Bad command-line input: reported as one line, exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):  # one clear line instead of usage + message
+        raise UsageError(message)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a default only where the flag has a fixed one (task defaults say [task: ...])."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The settings of one run (shared by run.py and, as defaults, by every figure)."""
+    p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion, noisy target sensor), "
+                        "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation)")
+    p.add_argument("--methods", default=",".join(METHODS),
+                   help="comma list of: " + ", ".join(METHODS))
+    p.add_argument("--steps", type=int, default=None,
+                   help="MPQ(λ) training steps (real env steps) per seed [task: cartpole 100000; peg, pen 75000]")
+    p.add_argument("--seeds", type=int, default=3, help="number of training seeds, run as one batch")
+    p.add_argument("--seed", type=int, default=0, help="first training seed (seeds are seed..seed+n-1)")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="training steps between validations; must divide --steps [task: cartpole 4000; peg, pen 3000]")
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="fixed validation start states (episodes per validation) [task: 30]")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="steps per training and validation episode [task: cartpole 100; peg, pen 75]")
+    p.add_argument("--lambda", dest="lambda_0", metavar="LAMBDA", type=float, default=None,
+                   help="initial λ in [0, 1] [task: 1.0]")
+    p.add_argument("--lambda-final", type=float, default=None,
+                   help="λ at the end of training, in (0, --lambda]; equal to --lambda for a "
+                        "constant λ [task: cartpole 0.75; peg, pen 0.85]")
+    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H [task: cartpole 32, peg 20, pen 32]")
+    p.add_argument("--particles", type=int, default=None, help="MPPI particles K [task: cartpole 60, peg 100, pen 100]")
+    p.add_argument("--iterations", type=int, default=1, help="MPPI iterations per real step")
+    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance [task: cartpole 0.45, peg 0.25, pen 0.3]")
+    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β [task: cartpole 0.1, peg 0.1, pen 0.15]")
+    p.add_argument("--discount", type=float, default=None, help="discount γ [task: 0.99]")
+    p.add_argument("--bias", type=float, default=None,
+                   help="model bias factor b. cartpole: cart and pole masses x (1 + b), b > -1 "
+                        "[-0.5]; peg: the planner puts the hole at hole + (-b)(reading - hole), "
+                        "b in [-1, 0], -1 = noiseless-sensor model [-1]; peg-mass: peg mass x "
+                        "(1 + b) [1]; pen: pen mass, inertia, friction x (1 + b) [1]")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate of the Q-network")
+    p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size [task: 64]")
+    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: cartpole 1500; peg, pen 3000]")
+    p.add_argument("--updates-per-step", type=int, default=1, help="Adam steps per real step")
+    p.add_argument("--exact-targets", action="store_true",
+                   help="Alg. 1 as written: recompute every minibatch target by planning from s' "
+                        "(slow) instead of storing the planner's value (the paper's practical variant)")
+    p.add_argument("--ppo-steps", type=int, default=None,
+                   help="PPO env steps per seed (its own budget; a multiple of --ppo-eval-every) "
+                        "[task default]")
+    p.add_argument("--ppo-eval-every", type=int, default=None,
+                   help="PPO env steps between validations (a multiple of 4000, PPO's samples per "
+                        "iteration) [task default]")
+
+
+def add_session_arguments(p: argparse.ArgumentParser, what: str = "run") -> None:
+    """Flags of a session rather than of the experiment (output, resume, devices, display)."""
+    p.add_argument("--out", default=None,
+                   help=f"output folder; must not exist or be empty [default: runs/<{what}>-<time>]")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help=f"continue the interrupted {what} in DIR from its last good checkpoint "
+                        "(taken at every validation; each is verified against its digest), with "
+                        "its own settings; no other flags but --no-progress and --devices")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split each planning step's particles over (results agree "
+                        "to float rounding for any count). On a CPU each core becomes a JAX device. "
+                        "[default: all cores or GPUs, at most one per 8 particles]; PPO always "
+                        "runs on one device (Brax would re-split its batch)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog="run.py",
+        description="MPQ(λ) against MPPI with the true and the biased model and Brax PPO, on "
+                    "the paper's validation protocol (fixed start states shared by every "
+                    "method). Defaults marked [task: ...] come from the task (the paper's "
+                    "tables). Ctrl-C checkpoints after the current block; --resume continues.",
+        formatter_class=HelpFormatter)
+    add_run_arguments(p)
+    add_session_arguments(p)
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write TensorBoard event files to OUT/tensorboard")
+    return p
+
+
+RESUME_FLAGS = ("--resume", "--no-progress", "--devices")
+
+
+def check_session(args, argv) -> None:
+    """Checks of the session flags (no JAX); raises UsageError."""
+    if args.devices is not None and args.devices < 1:
+        raise UsageError(f"--devices must be >= 1, got {args.devices}")
+    if args.resume is not None:
+        others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in RESUME_FLAGS]
+        if others:
+            raise UsageError(f"--resume uses the run's own settings; drop {' '.join(others)}")
+        if not os.path.isdir(args.resume):
+            raise UsageError(f"--resume {args.resume}: no such folder")
+
+
+def parse_args(argv):
+    """Parses and checks everything that does not need JAX; raises UsageError."""
+    args = build_parser().parse_args(argv)
+    check_session(args, argv)
+    if args.resume is not None:
+        return args
+    check_env_and_methods(args)
+    return args
+
+
+def check_env_and_methods(args) -> None:
+    import mpqjax.envs as envs  # light: does not build any model
+
+    if args.env not in envs.names():
+        raise UsageError(f"unknown env {args.env!r}; valid names: {', '.join(envs.names())}")
+    methods = args.methods if isinstance(args.methods, list) else args.methods.split(",")
+    methods = [m.strip() for m in methods if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise UsageError(f"--methods: unknown {', '.join(bad) or '(empty)'}; valid: {', '.join(METHODS)}")
+    args.methods = list(dict.fromkeys(methods))
+
+
+def settings_namespace(**settings) -> argparse.Namespace:
+    """run.py's namespace with its defaults and the given settings (keys as dest names)."""
+    p = build_parser()
+    args = p.parse_args([])
+    for k, v in settings.items():
+        if not hasattr(args, k):
+            raise KeyError(f"unknown run setting {k!r}")
+        setattr(args, k, v)
+    return args
+
+
+SIZES = ("steps", "seeds", "eval_every", "eval_episodes", "episode_length", "horizon",
+         "particles", "iterations", "batch_size", "buffer_size", "updates_per_step",
+         "ppo_steps", "ppo_eval_every")
+FLOATS = ("lambda_0", "lambda_final", "discount", "variance", "temperature", "lr", "bias")
+
+
+def flag(name: str) -> str:
+    return "--" + {"lambda_0": "lambda"}.get(name, name).replace("_", "-")
+
+
+def resolve(args, env, grid=None) -> None:
+    """Fills task defaults and checks the final settings; raises UsageError.
+
+    ``grid``: the traced values (``runner.GridPoint``) a figure runs with these settings, each
+    range-checked like the flags; None = the flags' own values.
+    """
+    d = env.defaults
+    pick = lambda v, default: default if v is None else v
+    args.steps = pick(args.steps, d.total_steps)
+    args.eval_every = pick(args.eval_every, d.eval_every)
+    args.eval_episodes = pick(args.eval_episodes, d.eval_episodes)
+    args.episode_length = pick(args.episode_length, env.episode_length)
+    args.lambda_0 = pick(args.lambda_0, d.lambda_0)
+    args.lambda_final = pick(args.lambda_final, d.lambda_final)
+    args.horizon = pick(args.horizon, d.horizon)
+    args.particles = pick(args.particles, d.particles)
+    args.variance = pick(args.variance, d.variance)
+    args.temperature = pick(args.temperature, d.temperature)
+    args.discount = pick(args.discount, d.discount)
+    args.bias = pick(args.bias, d.bias)
+    args.batch_size = pick(args.batch_size, d.batch_size)
+    args.buffer_size = pick(args.buffer_size, d.buffer_size)
+    args.ppo_steps = pick(args.ppo_steps, d.ppo_steps)
+    args.ppo_eval_every = pick(args.ppo_eval_every, d.ppo_eval_every)
+    for name in SIZES:
+        value = getattr(args, name)
+        if value < 1:
+            raise UsageError(f"{flag(name)} must be >= 1, got {value}")
+        if value > INT32_MAX:  # the step counters and indices of the program are int32
+            raise UsageError(f"{flag(name)} = {value} overflows the program's int32 counters "
+                             f"(at most {INT32_MAX})")
+    for name in FLOATS:
+        if not math.isfinite(getattr(args, name)):
+            raise UsageError(f"{flag(name)} must be a finite number, got {getattr(args, name)}")
+    if args.steps % args.eval_every:
+        raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")
+    if "ppo" in args.methods:
+        from mpqjax.ppo import PPOConfig
+        per_iter = PPOConfig().samples_per_iteration
+        if args.ppo_eval_every % per_iter:
+            raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must be a multiple of "
+                             f"{per_iter} (PPO's samples per iteration)")
+        if args.ppo_steps % args.ppo_eval_every:
+            raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must divide --ppo-steps "
+                             f"({args.ppo_steps})")
+    points = grid if grid else [None]
+    for point in points:
+        lam0 = args.lambda_0 if point is None else point.lambda_0
+        lamf = args.lambda_final if point is None else point.lambda_final
+        bias = args.bias if point is None else point.bias
+        where = "" if point is None else f" (grid point {point.label})"
+        _check_lambda(lam0, lamf, where)
+        _check_bias(bias, env, where)
+    if not 0.0 <= args.discount <= 1.0:
+        raise UsageError(f"--discount must be in [0, 1], got {args.discount}")
+    for name in ("variance", "temperature", "lr"):
+        if not getattr(args, name) > 0:
+            raise UsageError(f"--{name} must be > 0, got {getattr(args, name)}")
+    if args.buffer_size < args.batch_size:
+        raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
+    n_traj = args.seeds * len(points)
+    products = {
+        "--particles x --horizon x --seeds": args.particles * args.horizon * n_traj,
+        "--eval-episodes x --particles x --seeds": args.eval_episodes * args.particles * n_traj,
+        "--eval-episodes x --episode-length": args.eval_episodes * args.episode_length,
+        "--buffer-size x --seeds": args.buffer_size * n_traj,
+        "--steps x --updates-per-step": args.steps * args.updates_per_step,
+    }
+    for what, value in products.items():
+        if value > INT32_MAX:
+            raise UsageError(f"{what} = {value} overflows the program's int32 indices "
+                             f"(at most {INT32_MAX})")
+    check_memory(args, env, n_traj)
+
+
+def _check_lambda(lam0, lamf, where):
+    for name, v in (("--lambda", lam0), ("--lambda-final", lamf)):
+        if not 0.0 <= v <= 1.0:
+            raise UsageError(f"{name} must be in [0, 1], got {v}{where}")
+    if lamf > lam0:
+        raise UsageError(f"--lambda-final ({lamf}) must be <= --lambda ({lam0}){where}")
+    if lamf == 0.0 and lam0 > 0.0:
+        raise UsageError("--lambda-final must be > 0 (λ0 / (1 + κ√t) never reaches 0); "
+                         f"use --lambda 0 --lambda-final 0 for a constant λ = 0{where}")
+
+
+def _check_bias(bias, env, where):
+    low, high = env.bias_range
+    if low is not None and not (bias >= low if env.bias_low_inclusive else bias > low):
+        raise UsageError(f"--bias must be {'>=' if env.bias_low_inclusive else '>'} {low:g} on "
+                         f"{env.name} ({env.bias_meaning}), got {bias}{where}")
+    if high is not None and bias > high:
+        raise UsageError(f"--bias must be <= {high:g} on {env.name} ({env.bias_meaning}), "
+                         f"got {bias}{where}")
+
+
+# Peak bytes of a planning step per live rollout state, relative to the state's own size plus
+# its per-step outputs: XLA keeps a few copies of the state live inside the scanned step (it was
+# measured with Compiled.memory_analysis() on cartpole and peg: see tests/test_cli.py).
+MEMORY_FACTOR = 6.0
+
+
+def memory_estimate(args, env, n_traj: int) -> tuple[int, str]:
+    """(bytes, which part) of the largest arrays the program holds at once.
+
+    A planning step holds trajectories x (K + 1) rollout states and, per state, the horizon's
+    observations, actions and costs; validation does that for every episode at once; the buffer
+    holds buffer_size rows per trajectory (whole states with --exact-targets).
+    """
+    import jax
+    import numpy as np
+
+    state = jax.eval_shape(lambda k: env.reset(k, env.nominal_model()), jax.random.PRNGKey(0))
+    state_bytes = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state))
+    step_bytes = 4 * (env.obs_dim + env.action_dim + 3)
+    slot = MEMORY_FACTOR * (state_bytes + args.horizon * step_bytes)
+    slots = (args.particles + 1) * args.iterations
+    parts = {
+        "planning (trajectories x particles x horizon)": n_traj * slots * slot,
+        "validation (trajectories x episodes x particles x horizon)":
+            n_traj * args.eval_episodes * slots * slot,
+        "replay buffer": n_traj * args.buffer_size * (
+            4 * (env.obs_dim + env.action_dim + 2)
+            + (state_bytes + 4 * args.horizon * env.action_dim if args.exact_targets else 0)),
+    }
+    if args.exact_targets:  # every minibatch row plans from its s'
+        parts["exact targets (trajectories x batch x particles x horizon)"] = (
+            n_traj * args.batch_size * slots * slot)
+    which = max(parts, key=parts.get)
+    return int(parts[which]), which
+
+
+def machine_memory() -> int:
+    """Bytes the program may use: available host memory (or a GPU's limit when on one)."""
+    import jax
+    dev = jax.local_devices()[0]
+    if dev.platform != "cpu":
+        stats = dev.memory_stats() or {}
+        if "bytes_limit" in stats:
+            return int(stats["bytes_limit"])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(args, env, n_traj: int) -> None:
+    need, which = memory_estimate(args, env, n_traj)
+    have = machine_memory()
+    if need > have:
+        raise UsageError(f"these sizes need about {need / 2**30:.1f} GiB for {which}, more than "
+                         f"the {have / 2**30:.1f} GiB this machine has free; lower --particles, "
+                         "--horizon, --seeds or --eval-episodes")
+
+
+def planner_devices(args, available):
+    """--devices, or all ``available`` devices but at most one per 8 particles (below that a
+    device's share is too small to pay for the split)."""
+    if args.devices is not None:
+        return args.devices
+    return max(1, min(available, args.particles // 8))
+
+
+def planner_mesh(jax, args):
+    """The mesh the particles are split over, or None for one device; raises UsageError."""
+    from mpqjax import sharding
+    devices = jax.local_devices()
+    n = planner_devices(args, len(devices))
+    if n > len(devices):
+        raise UsageError(f"--devices {n}: this machine has {len(devices)} "
+                         f"{jax.default_backend()} device(s)")
+    return sharding.particle_mesh(devices[:n]) if n > 1 else None

@@ -1,0 +1,227 @@
+"""A figure's files: figure.png drawn like the paper's panel, results.json, curves.csv.
+
+Built only from the programs' sealed run folders (results.json and curves.csv that match their
+SHA256SUMS), so a resumed figure and an uninterrupted one draw the same numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+from harness import report, store
+
+FIELDS = ["program", "method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss",
+          "ess", "train_cost", "flags"]
+NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "train_cost")
+
+
+def load_run(folder):
+    """(results, rows) of a finished run folder; rows with numbers parsed (None where empty)."""
+    ok, why = store.sealed(folder)
+    if not ok:
+        raise RuntimeError(f"{folder}: {why}")
+    results = json.load(open(os.path.join(folder, "results.json")))
+    rows = []
+    for r in csv.DictReader(open(os.path.join(folder, "curves.csv"))):
+        for k in NUMERIC:
+            r[k] = float(r[k]) if r.get(k) not in (None, "") else None
+        r["seed"] = int(r["seed"])
+        rows.append(r)
+    return results, rows
+
+
+def scale_note(spec, steps_full, steps):
+    sets = spec.get("set") or {}
+    if spec["scale"] >= 1.0 and not sets:
+        return "the paper's protocol"
+    note = (f"REDUCED SCALE x{spec['scale']:g}: {steps:,} of the paper's {steps_full:,} training "
+            "steps" if spec["scale"] < 1.0 else "")
+    if sets:
+        note += ("; " if note else "") + "overridden: " + ", ".join(f"{k}={v}" for k, v in sets.items())
+    return note + "; not the paper's protocol"
+
+
+def summary_rows(plan, finished):
+    """One row per curve and baseline: final and best reward (and success), steps to 10%."""
+    out = []
+    for program, args in plan:
+        res = finished[program.name][0]
+        eff = res.get("sample_efficiency", {})
+        for key, m in res["methods"].items():
+            row = {"program": program.name, "method": key, "label": m["label"],
+                   "horizon": args.horizon, "particles": args.particles,
+                   "final_mean": m["final_mean"], "final_se": m["final_se"],
+                   "best_mean": m["best_mean"], "best_se": m["best_se"],
+                   "per_seed_best": m["per_seed_best"]}
+            if "grid" in m:
+                row["grid"] = m["grid"]
+            if "asymptotic_mean" in m:
+                row.update(asymptotic_mean=m["asymptotic_mean"], asymptotic_se=m["asymptotic_se"])
+            if "success_final_mean" in m:
+                row.update(success_final_mean=m["success_final_mean"],
+                           success_final_se=m["success_final_se"],
+                           success_best_mean=m["success_best_mean"])
+            if key in eff:
+                row["steps_to_10pct_of_mppi_true"] = eff[key]
+            if "diverged" in m:
+                row["diverged"] = m["diverged"]
+            out.append(row)
+    return out
+
+
+def write(panel, spec, plan, finished, out):
+    """figure.png, results.json, curves.csv and SHA256SUMS of a finished figure; its results."""
+    first_args = plan[0][1]
+    import mpqjax.envs as envs
+    steps_full = envs.make(panel.env).defaults.total_steps
+    timing = {"compile_s": 0.0, "run_s": 0.0, "wall_s": 0.0}
+    for name, (res, _) in finished.items():
+        t = res["timing"]
+        timing["compile_s"] += sum(t.get(k, 0.0) for k in ("mpq_compile_s", "mppi_compile_s",
+                                                           "ppo_compile_s"))
+        timing["run_s"] += sum(t.get(k, 0.0) for k in ("mpq_run_s", "mppi_run_s"))
+        timing["wall_s"] += t.get("wall_s", 0.0)
+    results = {
+        "figure": panel.name, "paper": panel.paper, "observation": panel.observation,
+        "claim": panel.claim, "env": panel.env, "scale": spec["scale"],
+        "protocol": scale_note(spec, steps_full, first_args.steps),
+        "steps": first_args.steps, "seeds": spec["seeds"], "ppo": spec["ppo"],
+        "programs": {p.name: {"settings": {k: getattr(a, k) for k in (
+            "env", "horizon", "particles", "steps", "eval_every", "eval_episodes",
+            "episode_length", "seeds")}, "grid": [g.as_dict() for g in p.grid],
+            "folder": p.name} for p, a in plan},
+        "summary": summary_rows(plan, finished), "timing": timing,
+        "versions": next(iter(finished.values()))[0]["versions"],
+        "machine": next(iter(finished.values()))[0]["machine"],
+    }
+    results, _ = report.finite_only(results)
+    rows = [dict(r, program=name) for name, (_, rs) in finished.items() for r in rs]
+    store.write_atomic(os.path.join(out, "curves.csv"), report.csv_text(rows, FIELDS))
+    store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
+    draw(panel, results, plan, finished, os.path.join(out, "figure.png"))
+    store.seal(out, ["results.json", "curves.csv", "figure.png"])
+    return results
+
+
+# ------------------------------------------------------------------------- drawing
+def _curves(rows, method, key="reward"):
+    import numpy as np
+    per_seed = {}
+    steps = {}
+    for r in rows:
+        if r["method"] == method:
+            v = r.get(key)
+            per_seed.setdefault(r["seed"], []).append(float("nan") if v is None else v)
+            steps[r["env_step"]] = True
+    return np.array(sorted(steps)), np.array(list(per_seed.values()), np.float64)
+
+
+def draw(panel, results, plan, finished, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    if panel.kind == "hk-grid":
+        fig = _draw_hk(panel, results, plan, finished, plt)
+    else:
+        fig = _draw_curves(panel, results, plan, finished, plt)
+    fig.tight_layout()
+    report.save_figure(fig, path)
+
+
+def _title(panel, results):
+    import textwrap
+    return (f"{panel.paper} ({panel.name}), {panel.env}: {results['seeds']} seeds, mean ± s.e.\n"
+            + "\n".join(textwrap.wrap(results["protocol"], 110)))
+
+
+def _draw_curves(panel, results, plan, finished, plt):
+    import numpy as np
+    has_success = any("success_final_mean" in r for r in results["summary"])
+    fig, axes = plt.subplots(1, 1 + has_success, figsize=(8 + 6 * has_success, 5.2), dpi=120,
+                             squeeze=False)
+    n_curves = sum(1 for p, _ in plan for _ in p.grid if "mpq" in p.methods)
+    colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(n_curves, 1)))
+    for col, (key, prefix, ylabel) in enumerate(
+            [("reward", "", "average reward")] + ([("success_rate", "success_", "success rate")]
+                                                 if has_success else [])):
+        ax, i = axes[0, col], 0
+        for program, args in plan:
+            res, rows = finished[program.name]
+            multi = len([p for p, _ in plan if p.name != "ppo"]) > 1
+            for m, r in res["methods"].items():
+                if not m.startswith("mpq"):
+                    continue
+                x, y = _curves(rows, m, key)
+                label = (f"H={args.horizon}, " if multi else "") + r["label"].replace("MPQ(λ), ", "MPQ(λ) ")
+                if "diverged" in r:
+                    label += f" (diverged at {r['diverged']['step']:,})"
+                report.band(ax, x, y, colors[i], label)
+                i += 1
+            if panel.reference is None or program.name == panel.reference:
+                for m, r in res["methods"].items():
+                    base = m.split(":")[0]
+                    if base == "mppi-true":
+                        report.dashed(ax, dict(r, label=f"MPPI true, H={args.horizon}"),
+                                      "tab:green", "final", prefix)
+                    elif base == "mppi-biased":
+                        report.dashed(ax, dict(r, label=r["label"].replace(
+                            "MPPI (biased model)", "MPPI biased") + f", H={args.horizon}"),
+                            "tab:red" if ":" not in m else colors[min(i, n_curves) - 1],
+                            "final", prefix)
+                    elif base == "ppo":
+                        report.dashed(ax, r, "tab:purple", "asymptotic", prefix)
+        ax.set_xlim(0, results["steps"])
+        ax.set_xlabel("training steps (real env steps)")
+        ax.set_ylabel(f"{ylabel} ({plan[0][1].eval_episodes} validation episodes)")
+        if prefix:
+            ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=7.5, ncol=2 if i > 5 else 1)
+    axes[0, 0].set_title(_title(panel, results), fontsize=9.5)
+    return fig
+
+
+def _draw_hk(panel, results, plan, finished, plt):
+    """Fig. 2g: best validation reward at the end of training over H, one line per K, one
+    panel per λ."""
+    import numpy as np
+    rows = [r for r in results["summary"] if r["method"].startswith("mpq")]
+    lams = sorted({r["grid"]["lambda_0"] for r in rows}, reverse=True)
+    ks = sorted({r["particles"] for r in rows})
+    fig, axes = plt.subplots(1, len(lams), figsize=(6.5 * len(lams), 4.8), dpi=120,
+                             squeeze=False, sharey=True)
+    colors = plt.cm.plasma(np.linspace(0.0, 0.85, len(ks)))
+    for ai, lam in enumerate(lams):
+        ax = axes[0, ai]
+        for ki, k in enumerate(ks):
+            pts = sorted((r["horizon"], r["best_mean"], r["best_se"] or 0.0) for r in rows
+                         if r["particles"] == k and r["grid"]["lambda_0"] == lam
+                         and r["best_mean"] is not None)
+            if not pts:
+                continue
+            h, m, se = map(np.array, zip(*pts))
+            ax.errorbar(h, m, yerr=se, color=colors[ki], marker="o", capsize=3, label=f"K={k}")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("horizon H")
+        ax.set_title(f"λ = {lam:g}", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="lower right")
+    axes[0, 0].set_ylabel("best validation reward (mean ± s.e. over seeds)")
+    fig.suptitle(_title(panel, results), fontsize=9.5)
+    return fig
+
+
+def print_summary(results, out, wall):
+    print()
+    print(f"{results['paper']} {results['figure']}: {results['protocol']}")
+    print(f"{'program':<10}{'curve':<34}{'final reward':>20}{'best reward':>20}{'to 10%':>12}")
+    for r in results["summary"]:
+        print(f"{r['program']:<10}{r['label'][:33]:<34}{report.fmt(r['final_mean'], r['final_se']):>20}"
+              f"{report.fmt(r['best_mean'], r['best_se']):>20}"
+              f"{str(r.get('steps_to_10pct_of_mppi_true', '')):>12}")
+    t = results["timing"]
+    print(f"compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s (all sessions); this session "
+          f"{wall:.1f} s")
+    print(f"results in {out}/ (figure.png, results.json, curves.csv)")

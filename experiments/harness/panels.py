@@ -1,0 +1,120 @@
+"""Every experiment of the paper as a panel: its settings and value sets, defined here once.
+
+The paper's figures are images we do not have, so each value set is chosen to bracket what its
+text states (e.g. Fig. 2a: "λ of 1.0 or 0.95 ... poor performance", "performance also begins to
+drop as λ decreases below 0.6", so fixed λ runs from 1.0 down to 0.5 with 0.95 and 0.6 in it).
+
+A panel is a list of programs; a program is one static setting (task, H, K: one compile) with a
+grid of traced values (λ0, λF, b) that runs vmapped with the seeds. Settings not named here are
+the task's defaults (the paper's tables): cartpole b = -0.5, K = 60, 100k steps, validation every
+4k steps on 30 fixed starts of 100 steps, 3 seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+from harness.runner import GridPoint
+
+BASELINES = ("mpq", "mppi-true", "mppi-biased")
+
+
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """One compiled setting of a panel: run settings (run.py's dest names) and its grid."""
+
+    name: str
+    settings: dict
+    grid: tuple
+    methods: tuple = BASELINES
+
+
+@dataclasses.dataclass(frozen=True)
+class Panel:
+    name: str
+    paper: str           # which panel of the paper
+    observation: str     # which of observations 1-5 it bears on
+    claim: str           # the paper's claim, in one line
+    env: str
+    programs: tuple
+    kind: str = "curves"  # "curves" (reward over training), "hk-grid" (Fig. 2g's plot)
+    ppo: bool = False     # the paper draws PPO's asymptote
+    reference: Optional[str] = None  # program whose MPPI baselines are drawn (default: all)
+
+
+def fixed(lam, bias=-0.5):
+    return GridPoint(f"λ={lam:g}", lam, lam, bias)
+
+
+def decay(final, start=1.0, bias=-0.5, label=None):
+    return GridPoint(label or f"λ {start:g}→{final:g}", start, final, bias)
+
+
+def _cartpole(name, horizon, grid, **extra):
+    return Program(name, dict(env="cartpole", horizon=horizon, **extra), tuple(grid))
+
+
+DECAY_FINALS = (0.5, 0.65, 0.75, 0.85, 0.95)
+
+PANELS = {p.name: p for p in [
+    Panel("fixed-lambda", "Fig. 2a", "O1",
+          "with b = -0.5 and H = 64, a wide range of fixed λ beats biased MPPI; λ = 1.0 or 0.95 "
+          "is poor, and performance drops again below λ = 0.6",
+          "cartpole",
+          (_cartpole("h64", 64, [fixed(l) for l in (1.0, 0.95, 0.9, 0.8, 0.7, 0.6, 0.5)]),),
+          ppo=True),
+    Panel("fixed-vs-decay", "Fig. 2b", "O2",
+          "decaying λ from 1.0 to λF converges faster than holding λ fixed",
+          "cartpole",
+          (_cartpole("h64", 64, [fixed(0.75), fixed(0.85), decay(0.75), decay(0.85)]),),
+          ppo=True),
+    Panel("bias", "Fig. 2c", "O4",
+          "with λ 1.0 → 0.75 at H = 64, MPQ(λ) beats true-model MPPI for a wide range of mass "
+          "biases b, converging faster for smaller |b|; for very wrong models it fails or diverges",
+          "cartpole",
+          (_cartpole("h64", 64, [decay(0.75, bias=b, label=f"b={b:g}")
+                                 for b in (-0.9, -0.7, -0.5, -0.3, 0.5, 1.0)]),),
+          ppo=True),
+    Panel("decay-h64", "Fig. 2d", "O2",
+          "at H = 64, MPQ(λ) is robust to a wide range of decay rates (λF), reaching true-model "
+          "MPPI; decaying too fast or too slow hurts",
+          "cartpole",
+          (_cartpole("h64", 64, [decay(f) for f in DECAY_FINALS]),), ppo=True),
+    Panel("decay-h32", "Fig. 2e", "O2",
+          "at H = 32, MPQ(λ) is robust to a wide range of decay rates (λF), reaching true-model "
+          "MPPI at H = 32",
+          "cartpole",
+          (_cartpole("h32", 32, [decay(f) for f in DECAY_FINALS]),), ppo=True),
+    Panel("horizon", "Fig. 2f", "O5",
+          "decaying λ at H = 64 converges faster and higher than tuning the horizon with λ = 1 "
+          "(MPC with a terminal Q), and the horizon sweep is less robust",
+          "cartpole",
+          tuple(_cartpole(f"h{h}", h, [fixed(1.0)] + ([decay(0.75)] if h == 64 else []))
+                for h in (8, 16, 32, 64)),
+          reference="h64"),
+    Panel("horizon-particles", "Fig. 2g", "O5",
+          "λ = 0.8 overcomes model bias at every H except 1 and 2, and the variance of few "
+          "particles at long H, where λ = 1.0 does not",
+          "cartpole",
+          tuple(_cartpole(f"h{h}-k{k}", h, [fixed(1.0), fixed(0.8)], particles=k)
+                for h in (1, 2, 4, 16, 64) for k in (10, 30, 60, 120)),
+          kind="hk-grid"),
+    Panel("pen-bias", "Fig. 3a, 3b", "O3, O4",
+          "on the pen, MPQ(λ) (λ 1.0 → 0.85) beats MPPI with the same bias on the pen's mass, "
+          "inertia and friction by >30% success, near true-model MPPI, except at b = 1.0",
+          "pen",
+          (Program("k100-h32", dict(env="pen"),
+                   tuple(decay(0.85, bias=b, label=f"b={b:g}") for b in (0.25, 0.5, 1.0))),),
+          ppo=True),
+    Panel("peg", "Fig. 3c, 3d", "O3",
+          "on peg insertion with a noisy target sensor, MPQ(λ) (λ 1.0 → 0.85) adapts to the noise "
+          "and reaches true-model MPPI's reward and success; biased MPPI does not",
+          "peg",
+          (Program("k100-h20", dict(env="peg"), (decay(0.85, bias=-1.0),)),), ppo=True),
+]}
+
+
+def scaled_steps(total: int, eval_every: int, scale: float) -> int:
+    """Training steps at ``scale`` of ``total``: whole validation intervals, at least one."""
+    return max(1, round(scale * total / eval_every)) * eval_every

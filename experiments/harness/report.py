@@ -1,0 +1,294 @@
+"""Results files and plots: results.json, curves.csv, curves.png and the printed table.
+
+Every file is written atomically and the set is sealed by ``SHA256SUMS`` last (``store.seal``),
+so a results folder is either complete and verifiable or visibly not.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+
+from harness import store
+
+CSV_FIELDS = ["method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss", "ess",
+              "train_cost", "flags"]
+
+
+def mean_se(values):
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, None
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    return mean, math.sqrt(var / n)
+
+
+def fmt(mean, se):
+    if mean is None:
+        return "     n/a"
+    return f"{mean:9.2f} ± {se:6.2f}" if se is not None else f"{mean:9.2f}"
+
+
+def finite_only(obj, path=""):
+    """(copy of obj with every NaN/inf float replaced by None, list of the paths replaced)."""
+    bad = []
+
+    def walk(x, p):
+        if isinstance(x, float) and not math.isfinite(x):
+            bad.append(p or "value")
+            return None
+        if isinstance(x, dict):
+            return {k: walk(v, f"{p}.{k}" if p else str(k)) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [walk(v, f"{p}[{i}]") for i, v in enumerate(x)]
+        return x
+
+    return walk(obj, path), bad
+
+
+def summarize(label, per_val, steps, success=None, **extra):
+    """Per-seed curves [S, V] of mean validation reward (and, for tasks with a success criterion,
+    of success rate) -> the results.json entry of one method."""
+    import numpy as np
+    per_val = np.asarray(per_val, np.float64)
+    final = per_val[:, -1].tolist()
+    best = [float(np.nanmax(r)) if np.isfinite(r).any() else float("nan") for r in per_val]
+    fm, fs = mean_se(final)
+    bm, bs = mean_se(best)
+    out = {"label": label, "per_seed_final": final, "per_seed_best": best, "final_mean": fm,
+           "final_se": fs, "best_mean": bm, "best_se": bs, "curve_steps": list(steps),
+           "curve_mean": per_val.mean(axis=0).tolist()}
+    if success is not None:
+        success = np.asarray(success, np.float64)
+        sf, sb = success[:, -1].tolist(), success.max(axis=1).tolist()
+        (sfm, sfs), (sbm, sbs) = mean_se(sf), mean_se(sb)
+        out.update(success_per_seed_final=sf, success_final_mean=sfm, success_final_se=sfs,
+                   success_best_mean=sbm, success_best_se=sbs,
+                   success_curve_mean=success.mean(axis=0).tolist())
+    out.update(extra)
+    return out
+
+
+def sample_efficiency(methods):
+    """Env steps each learning method needs until its seed-mean validation reward first comes
+    within 10% of true-model MPPI's (reward >= R_true - 0.1 |R_true|), or "not reached"."""
+    ref = methods["mppi-true"]["final_mean"]
+    threshold = ref - 0.1 * abs(ref)
+    out = {"reference": "mppi-true", "reference_reward": ref, "threshold": threshold,
+           "rule": "first validation whose mean over seeds >= R_true - 0.1 |R_true|"}
+    for m in methods:
+        if not (m == "ppo" or m.startswith("mpq")):
+            continue
+        hit = [st for st, r in zip(methods[m]["curve_steps"], methods[m]["curve_mean"])
+               if r is not None and r >= threshold]
+        out[m] = hit[0] if hit else "not reached"
+    return out
+
+
+def versions():
+    from importlib import metadata
+    names = ["mpqjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "brax",
+             "orbax-checkpoint", "numpy"]
+    out = {}
+    for n in names:
+        try:
+            out[n] = metadata.version(n)
+        except metadata.PackageNotFoundError:
+            out[n] = None
+    out["python"] = platform.python_version()
+    return out
+
+
+def machine(jax):
+    return {"platform": platform.platform(), "processor": platform.processor(),
+            "cpu_count": os.cpu_count(), "jax_backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()]}
+
+
+def csv_text(rows, fields=CSV_FIELDS):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, restval="")
+    w.writeheader()
+    for row in rows:
+        clean, bad = finite_only(row)
+        if bad:
+            clean["flags"] = "nonfinite:" + "|".join(bad)
+        w.writerow({k: ("" if v is None else v) for k, v in clean.items()})
+    return buf.getvalue()
+
+
+def build_results(session, jax):
+    """(results dict, csv rows) of a finished run, from its progress record only."""
+    from harness import runner
+    from mpqjax import evaluate
+    s, prog, args = session, session.prog, session.args
+    d = s.env.defaults
+    order = ([k for k, _ in runner.baseline_specs(args.methods, s.grid)]
+             + ([runner.mpq_key(p) for p in s.grid] if "mpq" in args.methods else [])
+             + (["ppo"] if "ppo" in args.methods else []))
+    methods = {m: prog["methods"][m] for m in order}
+    rows = prog["rows"] + runner.mpq_rows(prog) + runner.ppo_rows(prog)
+    config = dict(prog["args"])
+    config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
+                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
+                  value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
+                  terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
+    results = {"env": args.env, "config": config, "versions": versions(),
+               "machine": dict(machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
+               "methods": methods, "timing": prog["timing"]}
+    if "mppi-true" in methods:
+        results["sample_efficiency"] = sample_efficiency(methods)
+    results, flagged = finite_only(results)
+    if flagged:
+        results["nonfinite"] = flagged  # fields that were NaN or inf, written as null
+    return results, rows
+
+
+def write_results(out, results, rows, plot_fn=None):
+    """curves.csv, results.json and (optionally) the plot, then SHA256SUMS over them."""
+    store.write_atomic(os.path.join(out, "curves.csv"), csv_text(rows))
+    store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
+    names = ["results.json", "curves.csv"]
+    if plot_fn is not None:
+        plot_fn(os.path.join(out, "curves.png"))
+    store.seal(out, names)
+
+
+def _seed_curves(rows, method, key="reward"):
+    import numpy as np
+    per_seed = {}
+    for r in rows:
+        if r["method"] == method:
+            v = r.get(key)
+            per_seed.setdefault(r["seed"], []).append(float("nan") if v is None else v)
+    return np.array(list(per_seed.values()), np.float64)  # [S, V]
+
+
+def band(ax, x, y, color, label, **kw):
+    import numpy as np
+    mean = np.nanmean(y, axis=0) if y.size else y
+    ax.plot(x, mean, color=color, lw=2, label=label, **kw)
+    if y.shape[0] > 1:
+        se = np.nanstd(y, axis=0, ddof=1) / np.sqrt(y.shape[0])
+        ax.fill_between(x, mean - se, mean + se, color=color, alpha=0.25, lw=0)
+
+
+DASHED = {"mppi-true": ("tab:green", "final"), "mppi-biased": ("tab:red", "final"),
+          "ppo": ("tab:purple", "asymptotic")}
+
+
+def dashed(ax, r, color, which, prefix=""):
+    mean, se = r.get(f"{prefix}{which}_mean"), r.get(f"{prefix}{which}_se")
+    if mean is None:
+        return
+    label = r["label"] + (" asymptote" if which == "asymptotic" else "")
+    ax.axhline(mean, color=color, ls="--", lw=1.6, label=label)
+    if se:
+        ax.axhspan(mean - se, mean + se, color=color, alpha=0.12, lw=0)
+
+
+def _paper_panel(ax, results, rows, args, key, prefix, ylabel):
+    """The paper's Fig. 2/3 layout: MPQ(λ) over its training steps, MPPI and PPO's asymptote
+    dashed. key/prefix select reward ("reward", "") or success rate ("success_rate", "success_")."""
+    import numpy as np
+    methods = results["methods"]
+    for i, m in enumerate(k for k in methods if k.startswith("mpq")):
+        g = methods[m].get("grid", {})
+        label = (f"MPQ(λ), λ {g.get('lambda_0', args.lambda_0):g}→{g.get('lambda_final', args.lambda_final):g}"
+                 if m == "mpq" else methods[m]["label"])
+        band(ax, np.array(methods[m]["curve_steps"]), _seed_curves(rows, m, key),
+             "tab:blue" if m == "mpq" else f"C{i}", label)
+    for m, r in methods.items():
+        base = m.split(":")[0]
+        if base in DASHED:
+            dashed(ax, r, DASHED[base][0], DASHED[base][1], prefix)
+    ax.set_xlim(0, args.steps)
+    ax.set_xlabel("training steps (real env steps)")
+    ax.set_ylabel(f"{ylabel} ({args.eval_episodes} validation episodes)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=9)
+
+
+def save_figure(fig, path):
+    import matplotlib.pyplot as plt
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def plot(results, rows, path, args):
+    """Reward in the paper's layout; beside it the success rate (tasks that define one) and,
+    when PPO ran, every reward learning curve on one log env-step axis."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = results["methods"]
+    has_ppo = "ppo" in methods
+    has_success = any("success_final_mean" in r for r in methods.values())
+    n_panels = 1 + has_success + has_ppo
+    fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 4.5), dpi=120, squeeze=False)
+    ax = axes[0, 0]
+    _paper_panel(ax, results, rows, args, "reward", "", "average reward")
+    n = args.seeds
+    ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
+                 f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.)", fontsize=10)
+    if has_success:
+        ax_s = axes[0, 1]
+        _paper_panel(ax_s, results, rows, args, "success_rate", "success_", "success rate")
+        ax_s.set_ylim(-0.03, 1.03)
+        ax_s.set_title("success rate", fontsize=10)
+    if has_ppo:
+        ax2 = axes[0, n_panels - 1]
+        band(ax2, np.maximum(np.array(methods["ppo"]["curve_steps"]), 1),
+             _seed_curves(rows, "ppo"), "tab:purple", methods["ppo"]["label"])
+        for m in (k for k in methods if k.startswith("mpq")):
+            band(ax2, np.maximum(np.array(methods[m]["curve_steps"]), 1),
+                 _seed_curves(rows, m), "tab:blue", methods[m]["label"])
+        for m in ("mppi-true", "mppi-biased"):
+            if m in methods:
+                ax2.axhline(methods[m]["final_mean"], color=DASHED[m][0], ls="--", lw=1.4,
+                            label=methods[m]["label"])
+        ax2.set_xscale("log")
+        vals = [v for r in methods.values() for v in r["curve_mean"] if v is not None]
+        lo = np.percentile(vals, 5)
+        ax2.set_ylim(bottom=min(lo, ax.get_ylim()[0]), top=ax.get_ylim()[1])
+        ax2.set_xlabel("env steps (log scale)")
+        ax2.set_title("sample efficiency: learning curves on one env-step axis", fontsize=10)
+        ax2.grid(alpha=0.3, which="both")
+        ax2.legend(loc="lower right", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def print_table(results, out):
+    print()
+    has_success = any("success_final_mean" in r for r in results["methods"].values())
+    print(f"{'method':<30}{'final reward':>20}{'best reward':>20}{'asymptotic':>20}"
+          + (f"{'final success':>20}" if has_success else ""))
+    for m, r in results["methods"].items():
+        asym = fmt(r["asymptotic_mean"], r["asymptotic_se"]) if "asymptotic_mean" in r else ""
+        succ = fmt(r["success_final_mean"], r["success_final_se"]) if has_success else ""
+        print(f"{r['label']:<30}{fmt(r['final_mean'], r['final_se']):>20}"
+              f"{fmt(r['best_mean'], r['best_se']):>20}{asym:>20}{succ:>20}")
+    if "sample_efficiency" in results:
+        se = results["sample_efficiency"]
+        parts = [f"{m}: {se[m]}" for m in se if m == "ppo" or m.startswith("mpq")]
+        if parts:
+            print(f"env steps to within 10% of MPPI-true ({se['threshold']:.1f}): " + ", ".join(parts))
+    t = results["timing"]
+    parts = [f"wall {t['wall_s']:.1f} s"]
+    for k in ("mpq_compile_s", "mpq_run_s", "mppi_compile_s", "mppi_run_s", "ppo_compile_s"):
+        if k in t:
+            parts.append(f"{k[:-2].replace('_', ' ')} {t[k]:.1f} s")
+    if "ppo" in results["methods"]:
+        parts.append(f"ppo {results['methods']['ppo']['steps_per_s']:.0f} env steps/s")
+    print("; ".join(parts))
+    print(f"results in {out}/ (results.json, curves.csv, curves.png)")

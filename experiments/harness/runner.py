@@ -1,0 +1,600 @@
+"""Running the methods of one run: MPPI baselines, MPQ(λ) over (grid x seeds), Brax PPO.
+
+A run has one static setting (the program) and a grid of traced values (``GridPoint``: λ0, λF,
+b). MPQ(λ) runs every (grid point, seed) trajectory as one vmapped program: the grid point's
+HParams and the seed's key are the batch, so a panel's whole sweep at one horizon compiles once.
+The seeds are the same for every grid point (common random numbers across the sweep). The MPPI
+baselines (true model, and the biased model at every distinct b of the grid) are one more
+program, vmapped over b and the seeds.
+
+``Session`` holds what a run carries (replacing a dict of odds and ends): settings, compiled-in
+sizes, the traced hyperparameters, the output folder, the progress record that every checkpoint
+saves, and the hooks for progress bars.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+from typing import Any, Callable, Optional
+
+from harness import store
+
+LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
+          "ppo": "PPO (true world)"}
+
+
+@dataclasses.dataclass(frozen=True)
+class GridPoint:
+    """Traced values of one curve of a sweep; ``label`` names it (None: the run's only point)."""
+
+    label: Optional[str]
+    lambda_0: float
+    lambda_final: float
+    bias: float
+
+    def as_dict(self):
+        return dataclasses.asdict(self)
+
+
+def default_grid(args) -> list[GridPoint]:
+    return [GridPoint(None, args.lambda_0, args.lambda_final, args.bias)]
+
+
+def mpq_key(point: GridPoint) -> str:
+    return "mpq" if point.label is None else f"mpq:{point.label}"
+
+
+def baseline_specs(methods, grid) -> list[tuple[str, float]]:
+    """[(method key, planner bias)] of the MPPI baselines: the true model once, the biased model
+    at every distinct b of the grid."""
+    out = []
+    if "mppi-true" in methods:
+        out.append(("mppi-true", 0.0))
+    if "mppi-biased" in methods:
+        biases = list(dict.fromkeys(p.bias for p in grid))
+        for b in biases:
+            out.append(("mppi-biased" if len(biases) == 1 else f"mppi-biased:b={b:g}", b))
+    return out
+
+
+class Stop(Exception):
+    """Ends the run early with a message and an exit code (interrupt, divergence, failure)."""
+
+    def __init__(self, message, code):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclasses.dataclass
+class Session:
+    """One run in progress. ``prog`` is the JSON progress record saved in every checkpoint."""
+
+    env: Any
+    args: Any
+    grid: list
+    out: str
+    prog: dict
+    mesh: Any = None
+    resume_step: Optional[int] = None
+    prog_name: str = "run.py"
+    resume_root: Optional[str] = None  # the folder --resume is given (a figure's, for its runs)
+    show_bars: bool = True
+    on_units: Optional[Callable[[float], None]] = None  # a figure's overall progress bar
+    writer: Any = None
+    stop: Optional[int] = None
+    cfg: Any = None
+    hp: Any = None
+    seeds: list = dataclasses.field(default_factory=list)
+    starts: Any = None
+    keys: Any = None
+    clock: tuple = (0.0, 0.0)
+
+    @property
+    def ckpt_dir(self):
+        return os.path.join(self.out, "checkpoints")
+
+    def split(self, fn):
+        """Everything runs replicated on the mesh's devices, which split only the particles."""
+        if self.mesh is None:
+            return fn
+        from mpqjax import sharding
+        return sharding.replicated(fn, self.mesh)
+
+    def wall_time(self):
+        start, before = self.clock
+        return before + time.perf_counter() - start
+
+    def bar(self, total, desc):
+        from tqdm import tqdm
+        return tqdm(total=total, unit="step", desc=desc,
+                    disable=self.args.no_progress or not self.show_bars, dynamic_ncols=True,
+                    smoothing=0.3)
+
+    def units(self, n):
+        if self.on_units is not None:
+            self.on_units(n)
+
+
+def new_progress(args, grid, has_success) -> dict:
+    return {"format": 2, "args": dict(vars(args)), "grid": [p.as_dict() for p in grid],
+            "methods": {}, "rows": [], "timing": {}, "mpq_history": [], "ppo_done": {},
+            "diverged": {}, "ckpt": 0, "has_success": has_success}
+
+
+def grid_of(prog) -> list[GridPoint]:
+    return [GridPoint(**p) for p in prog["grid"]]
+
+
+def hparams(args, env, point):
+    from mpqjax import train
+    d = env.defaults
+    return train.make_hparams(
+        lambda_0=point.lambda_0, lambda_final=point.lambda_final, discount=args.discount,
+        temperature=args.temperature, variance=args.variance, step_size=d.step_size,
+        filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=point.bias, env=env)
+
+
+def setup(session: Session) -> None:
+    """Static configs, the traced HParams of every (grid point, seed) trajectory, the starts."""
+    import jax
+    import jax.numpy as jnp
+    from mpqjax import evaluate, mppi, sharding, train
+
+    s, args, env = session, session.args, session.env
+    plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
+                               action_dim=env.action_dim, iterations=args.iterations,
+                               particle_axis=sharding.AXIS if s.mesh is not None else None)
+    s.cfg = train.TrainConfig(
+        mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
+        updates_per_step=args.updates_per_step, total_steps=args.steps,
+        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+        episode_length=args.episode_length, exact_targets=args.exact_targets)
+    s.seeds = list(range(args.seed, args.seed + args.seeds))
+    per_point = [hparams(args, env, p) for p in s.grid]
+    # trajectory i = (grid point i // S, seed i % S)
+    s.hp = jax.tree.map(lambda *x: jnp.stack(x),
+                        *[h for h in per_point for _ in s.seeds])
+    seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(s.seeds))
+    s.keys = jnp.concatenate([seed_keys] * len(s.grid))
+    s.starts = evaluate.validation_starts(env, args.eval_episodes)
+    s.clock = (time.perf_counter(), s.prog["timing"].get("wall_s", 0.0))
+
+
+def install_signal_handlers(session: Session):
+    """First SIGINT/SIGTERM: finish the current block, checkpoint, exit. Second: exit at once
+    (the checkpoint of the last validation is kept)."""
+    import signal
+
+    def handler(signum, frame):
+        if session.stop is not None:
+            raise KeyboardInterrupt
+        session.stop = signum
+        print(f"\n{session.prog_name}: {signal.Signals(signum).name}: stopping after the current "
+              "block (send it again to stop at once; the last checkpoint is kept)",
+              file=sys.stderr, flush=True)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def resume_hint(session: Session) -> str:
+    return f"python experiments/{session.prog_name} --resume {session.resume_root or session.out}"
+
+
+def save_progress(session: Session, mpq_state=None):
+    """Checkpoint everything done so far; then stop if a signal asked for it."""
+    import jax.numpy as jnp
+    from mpqjax import checkpoint
+    prog = session.prog
+    prog["ckpt"] += 1
+    prog["timing"]["wall_s"] = session.wall_time()
+    state = {"mpq": mpq_state} if mpq_state is not None else {"none": jnp.zeros(())}
+    try:
+        checkpoint.save(session.ckpt_dir, prog["ckpt"], state,
+                        {"prog": prog, "has_mpq_state": mpq_state is not None})
+    except OSError as e:
+        last = checkpoint.newest_valid(session.ckpt_dir)[0]
+        where = (f"the last good checkpoint ({last}) is kept in {session.ckpt_dir}"
+                 if last is not None else "no checkpoint was kept")
+        raise Stop(f"writing checkpoint {prog['ckpt']} failed ({e.strerror or e}); {where}", 1)
+    session.resume_step = prog["ckpt"]
+    if session.stop is not None:
+        import signal
+        raise Stop(f"interrupted ({signal.Signals(session.stop).name}); checkpoint saved. Resume "
+                   f"with: {resume_hint(session)}", 128 + int(session.stop))
+
+
+def run_methods(session: Session) -> None:
+    """Every method of the run not done yet, checkpointing after each."""
+    args, prog = session.args, session.prog
+    baselines = [(k, b) for k, b in baseline_specs(args.methods, session.grid)
+                 if k not in prog["methods"]]
+    if baselines:
+        prog["methods"].update(run_mppi(session, baselines))
+        save_progress(session)
+    mpq_done = all(mpq_key(p) in prog["methods"] for p in session.grid)
+    if "mpq" in args.methods and not mpq_done:
+        prog["methods"].update(run_mpq(session))
+        save_progress(session)
+    if "ppo" in args.methods and "ppo" not in prog["methods"]:
+        prog["methods"]["ppo"] = run_ppo(session)
+        save_progress(session)
+    prog["timing"]["wall_s"] = session.wall_time()
+
+
+# ------------------------------------------------------------------------- work units (ETA)
+def model_steps_mpq_block(args, n_traj):
+    """Model steps of one training block and its validation (what the time is spent on)."""
+    plan = (args.particles + 1) * args.horizon * args.iterations
+    return n_traj * plan * (args.eval_every + args.eval_episodes * args.episode_length)
+
+
+def model_steps_total(args, grid) -> float:
+    """Model steps of the whole run (MPPI baselines + MPQ(λ)); PPO is not counted."""
+    n_traj = args.seeds * len(grid)
+    plan = (args.particles + 1) * args.horizon * args.iterations
+    total = 0.0
+    if "mpq" in args.methods:
+        blocks = args.steps // args.eval_every
+        total += (model_steps_mpq_block(args, n_traj) * blocks
+                  + n_traj * plan * args.eval_episodes * args.episode_length)
+    n_base = len(baseline_specs(args.methods, grid))
+    total += n_base * args.seeds * plan * args.eval_episodes * args.episode_length
+    return total
+
+
+# ------------------------------------------------------------------------- MPPI baselines
+def run_mppi(session: Session, baselines):
+    """The MPPI baselines as one program: the planner without Q, vmapped over the planner's bias
+    factor (0 = the true model) and the seeds. They do not learn: one validation each."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from harness import report
+    from mpqjax import train
+
+    s, args, prog = session, session.args, session.prog
+    base = train.make_train(s.env, dataclasses.replace(s.cfg, use_q=False))
+    hp = hparams(args, s.env, s.grid[0])
+    biases = jnp.asarray([b for _, b in baselines], jnp.float32)
+    hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
+    ones = jnp.ones((), jnp.float32)
+    fn = jax.vmap(jax.vmap(lambda k, h: base.evaluate(k, None, ones, h, s.starts), (0, None)),
+                  (None, 0))
+    seed_keys = s.keys[:len(s.seeds)]
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys)
+    t0 = time.perf_counter()
+    compiled = jax.jit(s.split(fn)).lower(eval_keys, hp_b).compile()
+    prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = jax.device_get(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
+    prog["timing"]["mppi_run_s"] = time.perf_counter() - t0
+    plan = (args.particles + 1) * args.horizon * args.iterations
+    s.units(len(baselines) * len(s.seeds) * plan * args.eval_episodes * args.episode_length)
+    rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
+    has_success = s.env.success_steps is not None
+    out = {}
+    for mi, (m, b) in enumerate(baselines):
+        per_seed = [float(r) for r in rewards[mi].mean(axis=-1)]
+        per_seed_s = [float(r) for r in successes[mi].mean(axis=-1)]
+        label = LABELS[m.split(":")[0]] + ("" if ":" not in m else f", b = {b:g}")
+        out[m] = report.summarize(label, [[r] for r in per_seed], [0],
+                                  [[r] for r in per_seed_s] if has_success else None,
+                                  planner_bias=float(b),
+                                  note="no learning: validated once per seed, drawn as a dashed line")
+        if not args.no_progress and s.show_bars:
+            extra = (f", success rate {report.fmt(out[m]['success_final_mean'], out[m]['success_final_se']).strip()}"
+                     if has_success else "")
+            print(f"{label}: validation reward "
+                  f"{report.fmt(out[m]['final_mean'], out[m]['final_se']).strip()}{extra}", flush=True)
+        for si, seed in enumerate(s.seeds):
+            row = {"method": m, "seed": seed, "env_step": 0, "reward": per_seed[si], "lambda": 1.0}
+            if has_success:
+                row["success_rate"] = per_seed_s[si]
+            prog["rows"].append(row)
+    return out
+
+
+# ------------------------------------------------------------------------- MPQ(lambda)
+def _block_record(metrics):
+    """One block's metrics (leading axis: trajectories) as JSON-able lists; the only form results
+    are computed from, so a resumed run and an uninterrupted one give identical numbers."""
+    import numpy as np
+    traj_mean = lambda x: [float(v) for v in np.asarray(x, np.float32).reshape(len(x), -1).mean(-1)]
+    return {"step": int(np.max(metrics.step)), "reward": traj_mean(metrics.eval_reward),
+            "success": traj_mean(metrics.eval_success),
+            "lambda": traj_mean(metrics.eval_lambda), "q_loss": traj_mean(metrics.train.loss),
+            "ess": traj_mean(metrics.train.ess), "train_cost": traj_mean(metrics.train.cost),
+            "invalid_particles": traj_mean(metrics.train.invalid),
+            "all_invalid_steps": traj_mean(metrics.train.all_invalid)}
+
+
+def compile_mpq(session: Session):
+    """(initial state [N], compiled block program) of the (grid x seeds) trajectories."""
+    import jax
+    import jax.numpy as jnp
+    from mpqjax import train
+
+    s = session
+    trainer = train.make_train(s.env, s.cfg)
+    init_fn = jax.jit(s.split(jax.vmap(trainer.init)))
+    # One program for every block; do_train=False gives the validation at env step 0.
+    block_fn = jax.jit(s.split(jax.vmap(trainer.train_block, (0, 0, None, None))),
+                       donate_argnums=0)
+    state = init_fn(s.keys, s.hp)
+    block_c = block_fn.lower(state, s.hp, s.starts, jnp.bool_(True)).compile()
+    return state, block_c
+
+
+def run_mpq(session: Session):
+    """MPQ(λ): every (grid point, seed) in one batch; one compiled block program, a Python loop
+    that reports progress, checks for divergence and checkpoints after every validation."""
+    import numpy as np
+    from harness import report
+    from mpqjax import checkpoint
+
+    s, args, prog = session, session.args, session.prog
+    t0 = time.perf_counter()
+    state, block_c = compile_mpq(s)
+    prog["timing"]["mpq_compile_s"] = time.perf_counter() - t0
+    history = prog["mpq_history"]
+    if history:  # resuming: the state after the last saved validation
+        restored, _ = checkpoint.restore(s.ckpt_dir, {"mpq": state}, s.resume_step)
+        state = restored["mpq"]
+    t0 = time.perf_counter()
+    desc = "MPQ(λ)" if len(s.grid) == 1 else f"MPQ(λ) x {len(s.grid)}"
+    bar = s.bar(args.steps, desc)
+    bar.update(history[-1]["step"] if history else 0)
+    try:
+        _mpq_blocks(s, block_c, state, bar, t0)
+    finally:
+        bar.close()  # before any stop message, so it starts on its own line
+    has_success = s.env.success_steps is not None
+    invalid = np.array([h["all_invalid_steps"] for h in history]).T * args.eval_every  # [N, V]
+    reward = np.array([h["reward"] for h in history]).T  # [N, V]
+    success = np.array([h["success"] for h in history]).T
+    S, out = len(s.seeds), {}
+    for g, point in enumerate(s.grid):
+        sl = slice(g * S, (g + 1) * S)
+        key = mpq_key(point)
+        label = LABELS["mpq"] if point.label is None else f"MPQ(λ), {point.label}"
+        extra = {"grid": point.as_dict()}
+        if key in prog["diverged"]:
+            extra["diverged"] = prog["diverged"][key]
+        out[key] = report.summarize(label, reward[sl], [h["step"] for h in history],
+                                    success[sl] if has_success else None,
+                                    all_invalid_planning_steps=float(invalid[sl].sum()), **extra)
+    return out
+
+
+def _mpq_blocks(session, block_c, state, bar, t0):
+    """The block loop of run_mpq: train, check, record, checkpoint, until --steps."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mpqjax import train
+
+    s, args, prog = session, session.args, session.prog
+    history, S = prog["mpq_history"], len(s.seeds)
+    n_traj = S * len(s.grid)
+    while not history or history[-1]["step"] < args.steps:
+        state, metrics = block_c(state, s.hp, s.starts, jnp.bool_(bool(history)))
+        metrics = jax.device_get(metrics)
+        s.units(model_steps_mpq_block(args, n_traj) if history
+                else n_traj * (args.particles + 1) * args.horizon * args.iterations
+                * args.eval_episodes * args.episode_length)
+        step = int(np.max(metrics.step))
+        if history:
+            _check_divergence(s, metrics, step, history[-1]["step"])
+        rec = _block_record(metrics)
+        history.append(rec)
+        latest = float(np.nanmean(rec["reward"]))
+        bar.set_postfix_str(f"val reward {latest:.1f}, λ {np.mean(rec['lambda']):.3f}",
+                            refresh=False)
+        bar.update(rec["step"] - bar.n)
+        if s.writer is not None:
+            s.writer.add_scalar("mpq/val_reward_mean", latest, rec["step"])
+            s.writer.add_scalar("mpq/lambda", float(np.mean(rec["lambda"])), rec["step"])
+            s.writer.add_scalar("mpq/q_loss", float(np.mean(rec["q_loss"])), rec["step"])
+        prog["timing"]["mpq_run_s"] = (prog["timing"].get("mpq_run_s", 0.0)
+                                       + time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        save_progress(s, state)
+
+
+def _check_divergence(session, metrics, step, last):
+    """A single curve stops the run (exit 3); in a sweep the diverged grid point is recorded
+    (its curve goes on, marked) and the other points continue."""
+    import jax
+    from mpqjax import train
+
+    s, S = session, len(session.seeds)
+    for g, point in enumerate(s.grid):
+        key = mpq_key(point)
+        if key in s.prog["diverged"]:
+            continue
+        part = jax.tree.map(lambda x: x[g * S:(g + 1) * S], metrics)
+        reason = train.diverged(part, s.args.discount)
+        if not reason:
+            continue
+        if len(s.grid) == 1:
+            raise Stop(f"MPQ(λ) stopped at env step {step}: Q diverged: {reason}. The last good "
+                       f"checkpoint (env step {last}) is kept in {s.ckpt_dir}; no results were "
+                       "written.", 3)
+        s.prog["diverged"][key] = {"step": step, "reason": reason}
+        store.say(f"{s.prog_name}: MPQ(λ) {point.label}: Q diverged at env step {step}: {reason}; "
+                  "its curve continues, marked as diverged")
+
+
+def mpq_rows(prog):
+    S = prog["args"]["seeds"]
+    seeds = range(prog["args"]["seed"], prog["args"]["seed"] + S)
+    rows = []
+    for g, point in enumerate(grid_of(prog)):
+        key = mpq_key(point)
+        if key not in prog["methods"]:
+            continue
+        for h in prog["mpq_history"]:
+            for si, seed in enumerate(seeds):
+                i = g * S + si
+                row = {"method": key, "seed": seed, "env_step": h["step"],
+                       "reward": h["reward"][i], "lambda": h["lambda"][i],
+                       "q_loss": h["q_loss"][i], "ess": h["ess"][i],
+                       "train_cost": h["train_cost"][i]}
+                if prog.get("has_success"):
+                    row["success_rate"] = h["success"][i]
+                rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------- PPO
+def run_ppo(session: Session):
+    """Brax PPO on the true world, one seed after another (each checkpointed when done),
+    validated on the same starts."""
+    import numpy as np
+    from harness import report
+    from mpqjax import ppo
+
+    s, args, prog = session, session.args, session.prog
+    config = ppo.PPOConfig()
+    done = prog["ppo_done"]
+    bar = s.bar(args.ppo_steps * len(s.seeds), "PPO")
+    bar.update(args.ppo_steps * len(done))
+    try:
+        _ppo_seeds(s, config, bar)
+    finally:
+        bar.close()
+    runs = [done[str(seed)] for seed in s.seeds]
+    per_val = np.array([r["reward"] for r in runs])
+    asym = [ppo.asymptotic(c) for c in per_val]
+    am, ase = report.mean_se(asym)
+    success = None
+    extra = {}
+    if s.env.success_steps is not None:
+        success = np.array([r["success"] for r in runs])
+        s_asym = [ppo.asymptotic(c) for c in success]
+        sam, sase = report.mean_se(s_asym)
+        extra = dict(success_asymptotic_mean=sam, success_asymptotic_se=sase)
+    prog["timing"]["ppo_compile_s"] = float(np.mean([r["compile_s"] for r in runs]))
+    return report.summarize(LABELS["ppo"], per_val, runs[0]["steps"], success, **extra,
+                            per_seed_asymptotic=asym,
+                            asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
+                            steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
+                            settings=config.as_dict(),
+                            note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
+
+
+def _ppo_seeds(session, config, bar):
+    """The seed loop of run_ppo: train and validate each seed not done yet, checkpoint after each."""
+    import numpy as np
+    from mpqjax import ppo
+
+    s, args, done = session, session.args, session.prog["ppo_done"]
+    for seed in s.seeds:
+        if str(seed) in done:
+            continue
+        seen = {"step": 0}
+
+        def on_validation(step, reward, seed=seed, seen=seen):
+            bar.set_postfix_str(f"seed {seed}, val reward {reward:.1f}", refresh=False)
+            bar.update(step - seen["step"])
+            seen["step"] = step
+            if s.writer is not None:
+                s.writer.add_scalar(f"ppo/val_reward_seed{seed}", reward, step)
+
+        res = ppo.train(s.env, config, seed, args.ppo_steps, args.ppo_eval_every, s.starts,
+                        args.episode_length, on_validation)
+        done[str(seed)] = {"steps": res.steps.tolist(),
+                           "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
+                           "success": [float(r) for r in np.asarray(res.success, np.float32).mean(-1)],
+                           "steps_per_s": res.steps_per_s, "compile_s": res.compile_s}
+        save_progress(s)
+
+
+def ppo_rows(prog):
+    if "ppo" not in prog["methods"]:
+        return []
+    rows = [{"method": "ppo", "seed": int(seed), "env_step": st, "reward": r}
+            for seed, run in prog["ppo_done"].items() for st, r in zip(run["steps"], run["reward"])]
+    if prog.get("has_success"):
+        rates = [r for run in prog["ppo_done"].values() for r in run["success"]]
+        for row, rate in zip(rows, rates):
+            row["success_rate"] = rate
+    return rows
+
+
+# ------------------------------------------------------------------------- one run, start to end
+def start_jax(devices: Optional[int]):
+    """JAX with the persistent compilation cache; on a CPU every core becomes a device (before
+    anything starts JAX's backends)."""
+    import jax
+    cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from mpqjax import sharding
+    sharding.use_cpu_cores(max(devices or 1, sharding.available_cores()))
+    return jax
+
+
+def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py",
+             show_bars=True, on_units=None, resume_root=None) -> Session:
+    """A Session for a checked run: new (``prog`` None: creates ``out``) or resumed."""
+    import jax
+    import mpqjax.envs as envs
+    from harness import cli
+    env = envs.make(args.env)
+    mesh = cli.planner_mesh(jax, args)  # before creating out: a bad --devices writes nothing
+    if prog is None:
+        store.prepare_out(out)
+        prog = new_progress(dict_args(args, out), grid, env.success_steps is not None)
+    s = Session(env=env, args=args, grid=grid, out=out, prog=prog, mesh=mesh,
+                resume_step=resume_step, prog_name=prog_name, show_bars=show_bars,
+                on_units=on_units, resume_root=resume_root)
+    setup(s)
+    return s
+
+
+def dict_args(args, out):
+    import argparse
+    d = dict(vars(args), out=out)
+    d.pop("resume", None)
+    return argparse.Namespace(**d)
+
+
+def finish(session: Session, plot: bool = True):
+    """results.json, curves.csv, curves.png and SHA256SUMS of a finished run; its results."""
+    import jax
+    from harness import report
+    results, rows = report.build_results(session, jax)
+    plot_fn = (lambda path: report.plot(results, rows, path, session.args)) if plot else None
+    report.write_results(session.out, results, rows, plot_fn)
+    return results, rows
+
+
+def failure_line(session: Optional[Session], error: BaseException) -> str:
+    """One line for anything unexpected: what failed and where the last good checkpoint is."""
+    from mpqjax import checkpoint
+    text = str(error).strip().splitlines()
+    first = text[0] if text else ""
+    if len(first) > 300:
+        first = first[:300] + "..."
+    what = f"{type(error).__name__}: {first}" if first else type(error).__name__
+    if isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in first:
+        what = f"out of memory ({what})"
+    if session is None:
+        return f"failed: {what}"
+    last = checkpoint.newest_valid(session.ckpt_dir)[0] if os.path.isdir(session.ckpt_dir) else None
+    where = (f"the last good checkpoint ({last}) is in {session.ckpt_dir}; resume with: "
+             f"{resume_hint(session)}" if last is not None else "no checkpoint was written")
+    return f"failed: {what}; {where}"
+
+
+def exit_now(code: int) -> None:
+    """Exit without running interpreter shutdown: after a failure, orbax's and XLA's threads
+    would otherwise print pages of 'Exception ignored' while Python tears down."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -1,0 +1,154 @@
+"""Output folders, checkpoints and resume: nothing a run reports comes from a file that lies.
+
+- ``prepare_out`` refuses a non-empty folder (earlier results are never overwritten).
+- Checkpoints are ``mpqjax.checkpoint``'s: orbax plus a digest written last. ``--resume``
+  verifies them before anything compiles, moves each one that fails to ``damaged-checkpoints/``
+  with one line saying why, and resumes from the newest that passes.
+- Results files are written atomically (temp file, fsync, rename) and sealed by ``SHA256SUMS``
+  (the ``sha256sum -c`` format), written last: a finished run is one whose sums match.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import hashlib
+import os
+import shutil
+import sys
+
+from harness.cli import UsageError
+
+SUMS = "SHA256SUMS"
+
+
+def default_out(name: str) -> str:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return os.path.join("runs", f"{name}-{stamp}")
+
+
+def check_out(path: str) -> None:
+    """Raises UsageError unless ``path`` is absent or an empty folder we may write in."""
+    if os.path.exists(path) and (not os.path.isdir(path) or os.listdir(path)):
+        raise UsageError(f"--out {path} exists and is not empty; refusing to overwrite earlier results")
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.access(parent if not os.path.exists(path) else path, os.W_OK):
+        raise UsageError(f"--out {path}: cannot write there (permission denied)")
+
+
+def prepare_out(path: str) -> str:
+    """Creates the (checked) output folder; raises UsageError if it cannot be written."""
+    check_out(path)
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, ".write-test")
+        open(probe, "w").close()
+        os.remove(probe)
+    except OSError as e:
+        raise UsageError(f"--out {path}: cannot write there ({e.strerror})")
+    return path
+
+
+def remove_if_unused(path: str) -> None:
+    """After a start that failed: removes ``path`` if nothing worth keeping was written."""
+    if not os.path.isdir(path):
+        return
+    keep = [n for n in os.listdir(path) if n not in ("tensorboard",)]
+    if not keep:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def write_atomic(path: str, text: str) -> None:
+    """Writes ``text`` so that ``path`` is either the old file or the whole new one."""
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def seal(out: str, names) -> None:
+    """Writes ``SHA256SUMS`` for ``names`` in ``out`` (last: it marks the results complete)."""
+    lines = [f"{file_sha256(os.path.join(out, n))}  {n}\n" for n in names]
+    write_atomic(os.path.join(out, SUMS), "".join(lines))
+
+
+def sealed(out: str) -> tuple[bool, str]:
+    """(True, "") if ``SHA256SUMS`` exists and every file matches, else (False, why)."""
+    path = os.path.join(out, SUMS)
+    if not os.path.exists(path):
+        return False, f"{SUMS} is missing (the results were not completely written)"
+    try:
+        lines = [l.split(None, 1) for l in open(path).read().splitlines() if l.strip()]
+        for digest, name in lines:
+            name = name.strip()
+            if file_sha256(os.path.join(out, name)) != digest:
+                return False, f"{name} does not match its digest in {SUMS}"
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        return False, f"{SUMS} cannot be checked ({e})"
+    return True, ""
+
+
+def say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def newest_good_checkpoint(out: str, prog_name: str = "run.py") -> int:
+    """The newest checkpoint of ``out`` that passes its digest; the ones after it that fail are
+    moved to ``out/damaged-checkpoints`` (one line each). Raises UsageError if none passes."""
+    from mpqjax import checkpoint
+    ckpt_dir = os.path.join(out, "checkpoints")
+    step, failed = checkpoint.newest_valid(ckpt_dir)
+    if step is None:
+        if failed:
+            detail = "; ".join(f"{s}: {r}" for s, r in failed)
+            raise UsageError(f"--resume {out}: no checkpoint passes its digest ({detail}); "
+                             "nothing to resume from")
+        raise UsageError(f"--resume {out}: no checkpoint found in {ckpt_dir}")
+    damaged = os.path.join(out, "damaged-checkpoints")
+    for s, reason in failed:
+        os.makedirs(damaged, exist_ok=True)
+        dest = os.path.join(damaged, str(s))
+        if os.path.exists(dest):
+            shutil.rmtree(dest)
+        shutil.move(checkpoint.step_dir(ckpt_dir, s), dest)
+        say(f"{prog_name}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; "
+            f"resuming from checkpoint {step}")
+    return step
+
+
+def load_resume(out: str, prog_name: str = "run.py"):
+    """(settings namespace, progress dict, checkpoint step) of the interrupted run in ``out``.
+
+    A finished run (results sealed) is refused; one whose results fail their digest is rebuilt
+    from its last good checkpoint. Raises UsageError.
+    """
+    from mpqjax import checkpoint
+    if os.path.exists(os.path.join(out, "results.json")):
+        ok, why = sealed(out)
+        if ok:
+            raise UsageError(f"--resume {out}: that run has finished (results.json exists)")
+        say(f"{prog_name}: {out}: {why}; rebuilding the results from the last good checkpoint")
+    step = newest_good_checkpoint(out, prog_name)
+    try:
+        prog = checkpoint.restore_metadata(os.path.join(out, "checkpoints"), step)["prog"]
+    except Exception as e:  # digest passed but orbax cannot read it: not ours to trust
+        raise UsageError(f"--resume {out}: checkpoint {step} cannot be read ({type(e).__name__})")
+    args = argparse.Namespace(**prog["args"])
+    return args, prog, step

@@ -1,0 +1,138 @@
+"""experiments/figures.py: every panel builds, a tiny figure runs end to end, the grid program
+compiles once for all its traced values, and a figure killed mid-way resumes to the same numbers."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIG = os.path.join(ROOT, "experiments", "figures.py")
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+from harness import cli, panels, runner  # noqa: E402
+
+TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
+        "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
+        "--seeds", "2", "--devices", "1", "--no-progress"]
+
+
+def _env():
+    return dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
+        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, FIG, *args], capture_output=True, text=True,
+                          timeout=900, env=_env())
+
+
+@pytest.mark.parametrize("name", sorted(panels.PANELS))
+@pytest.mark.parametrize("scale", [1.0, 0.05])
+def test_every_panel_builds_and_passes_the_input_checks(name, scale):
+    import figures
+    panel = panels.PANELS[name]
+    spec = {"name": name, "scale": scale, "seeds": 3, "ppo": True, "set": {}}
+    progs = figures.programs_of(panel, spec)
+    assert len({p.name for p in progs}) == len(progs)
+    for p in progs:
+        args = figures.program_args(panel, p, spec, None, True)
+        assert args.steps % args.eval_every == 0 and args.steps >= args.eval_every
+        if scale == 1.0:
+            assert args.steps == (100_000 if panel.env == "cartpole" else 75_000)
+        for point in p.grid:
+            assert 0.0 <= point.lambda_final <= point.lambda_0 <= 1.0
+
+
+def test_list_and_bad_input():
+    r = _run("--list")
+    assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
+    for args, words in [(["nope"], "unknown panel"), (["decay-h32", "--scale", "0"], "--scale"),
+                        (["decay-h32", "--set", "horizon=3"], "KEY one of"),
+                        ([], "name a panel")]:
+        r = _run(*args)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_grid_program_compiles_once_for_all_traced_values():
+    """One jitted block program serves any λ0, λF, b of a grid of the same size."""
+    import mpqjax.envs as envs
+    from mpqjax import mppi, train
+    env = envs.make("cartpole")
+    args = cli.settings_namespace(horizon=4, particles=8, steps=4, eval_every=2,
+                                  eval_episodes=2, episode_length=5, batch_size=4, seeds=2,
+                                  methods=["mpq"], devices=1)
+    cli.resolve(args, env)
+    grid_a = [runner.GridPoint("a", 1.0, 0.8, -0.5), runner.GridPoint("b", 0.9, 0.9, -0.3)]
+    grid_b = [runner.GridPoint("c", 0.7, 0.5, 0.2), runner.GridPoint("d", 1.0, 1.0, -0.7)]
+    s = runner.Session(env=env, args=args, grid=grid_a, out="unused", prog={"timing": {}})
+    runner.setup(s)
+    trainer = train.make_train(env, s.cfg)
+    block = jax.jit(jax.vmap(trainer.train_block, (0, 0, None, None)))
+    state = jax.vmap(trainer.init)(s.keys, s.hp)
+    _, m_a = block(state, s.hp, s.starts, jnp.bool_(True))
+    s2 = runner.Session(env=env, args=args, grid=grid_b, out="unused", prog={"timing": {}})
+    runner.setup(s2)
+    _, m_b = block(state, s2.hp, s2.starts, jnp.bool_(True))
+    assert block._cache_size() == 1  # the second grid compiled nothing
+    lam_a, lam_b = jax.device_get(m_a.eval_lambda), jax.device_get(m_b.eval_lambda)
+    # trajectories are (grid point, seed): λ after 2 of 4 steps, λ0 / (1 + κ√2), per point
+    want_a = [1.0 / (1 + (1 / 0.8 - 1) / 2 * 2 ** 0.5)] * 2 + [0.9] * 2
+    want_b = [0.7 / (1 + (0.7 / 0.5 - 1) / 2 * 2 ** 0.5)] * 2 + [1.0] * 2
+    assert lam_a == pytest.approx(want_a, rel=1e-5) and lam_b == pytest.approx(want_b, rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("fig") / "horizon")
+    r = _run("horizon", *TINY, "--out", out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out
+
+
+def _numbers(out):
+    res = json.load(open(os.path.join(out, "results.json")))
+    csv = [l.split(",")[:9] for l in open(os.path.join(out, "curves.csv"))]
+    return res["summary"], csv
+
+
+def test_tiny_figure_writes_its_files(uninterrupted):
+    out = uninterrupted
+    for f in ("figure.png", "results.json", "curves.csv", "SHA256SUMS", "figure.json"):
+        assert os.path.exists(os.path.join(out, f)), f
+    res = json.load(open(os.path.join(out, "results.json")))
+    assert set(res["programs"]) == {"h8", "h16", "h32", "h64"}
+    mpq = [r for r in res["summary"] if r["method"].startswith("mpq")]
+    assert len(mpq) == 5  # λ = 1 at every H, and the decayed λ at H = 64
+    assert {r["horizon"] for r in mpq} == {8, 16, 32, 64}
+    assert "not the paper's protocol" in res["protocol"]
+    assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
+    header = open(os.path.join(out, "curves.csv")).readline()
+    assert header.startswith("program,method,seed,env_step,reward")
+
+
+def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
+    out = str(tmp_path / "killed")
+    proc = subprocess.Popen([sys.executable, FIG, "horizon", *TINY, "--out", out], env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    second = os.path.join(out, "h16", "checkpoints")
+    # kill inside the second program, after its first checkpoint
+    while not (os.path.isdir(second) and any(n.isdigit() for n in os.listdir(second))):
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not os.path.exists(os.path.join(out, "results.json"))
+    r = _run("--resume", out, "--no-progress")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _numbers(out) == _numbers(uninterrupted)
+    again = _run("--resume", out)
+    assert again.returncode == 2 and "finished" in again.stderr
