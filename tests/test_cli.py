@@ -46,6 +46,14 @@ def test_help_explains_every_flag():
     (["--no-such-flag"], "unrecognized arguments"),
     (["--steps", "ten"], "invalid int value"),
     (["--devices", "0"], "--devices must be >= 1"),
+    (["--steps", "1000000000000", "--eval-every", "1000"], "overflows the program's int32"),
+    (["--variance", "inf"], "--variance must be a finite number"),
+    (["--temperature", "inf"], "--temperature must be a finite number"),
+    (["--lr", "nan"], "--lr must be a finite number"),
+    (["--bias", "nan"], "--bias must be a finite number"),
+    (["--particles", "3000000"], "GiB for validation"),
+    (["--eval-episodes", "1000000", "--particles", "3000"], "overflows the program's int32"),
+    (["--buffer-size", "3000000000"], "overflows the program's int32"),
 ])
 def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
     r = run(*args, "--out", str(tmp_path / "o"))

@@ -268,9 +268,10 @@ def _check_bias(bias, env, where):
 
 
 # Peak bytes of a planning step per live rollout state, relative to the state's own size plus
-# its per-step outputs: XLA keeps a few copies of the state live inside the scanned step (it was
-# measured with Compiled.memory_analysis() on cartpole and peg: see tests/test_cli.py).
-MEMORY_FACTOR = 6.0
+# its per-step outputs: XLA keeps many temporaries of the state live inside the scanned step.
+# Measured with Compiled.memory_analysis() of the cartpole block program (3 seeds, 30 episodes,
+# H = 32): temp 0.54 GiB at K = 240 and 2.15 GiB at K = 960, 26x the bare (state + outputs) size.
+MEMORY_FACTOR = 26.0
 
 
 def memory_estimate(args, env, n_traj: int) -> tuple[int, str]:
