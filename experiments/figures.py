@@ -151,7 +151,7 @@ def programs_of(panel, spec):
 
 
 # ------------------------------------------------------------------------- running
-def run_figure(panel, spec, out, devices, no_progress, resumed):
+def run_figure(panel, spec, out, devices, no_progress):
     progs = programs_of(panel, spec)
     plan = [(p, program_args(panel, p, spec, devices, no_progress)) for p in progs]
     total = sum(runner.model_steps_total(a, list(p.grid)) for p, a in plan)
@@ -183,7 +183,9 @@ def _open(program, args, sub, out, bar, no_progress):
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
     if os.path.isdir(os.path.join(sub, "checkpoints")) and os.listdir(os.path.join(sub, "checkpoints")):
         saved, prog, step = store.load_resume(sub, "figures.py")
-        saved.no_progress, saved.devices = no_progress, args.devices
+        saved.no_progress = no_progress
+        if args.devices is not None:  # else the run's own count, so it repeats its rounding
+            saved.devices = args.devices
         session = runner.open_run(saved, runner.grid_of(prog), sub, resume_step=step,
                                   prog=prog, **common)
         done = prog["mpq_history"]
@@ -218,7 +220,7 @@ def main(argv=None) -> int:
         else:
             panel = panels.PANELS[args.name]
             spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
-                    "ppo": not args.no_ppo, "set": args.set}
+                    "ppo": not args.no_ppo, "set": args.set, "devices": args.devices}
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)
             out = args.out or store.default_out(f"fig-{panel.name}")
@@ -230,8 +232,9 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     try:
-        plan, finished = run_figure(panel, spec, out, args.devices, args.no_progress,
-                                    bool(args.resume))
+        # a resumed figure keeps its own device count unless --devices says otherwise
+        devices = args.devices if args.devices is not None else spec.get("devices")
+        plan, finished = run_figure(panel, spec, out, devices, args.no_progress)
         results = figure_report.write(panel, spec, plan, finished, out)
     except runner.Stop as e:
         print(f"figures.py: {e}", file=sys.stderr)

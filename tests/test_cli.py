@@ -60,7 +60,7 @@ def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
-    assert not (tmp_path / "o").exists() or not os.listdir(tmp_path / "o")
+    assert not (tmp_path / "o").exists()  # a start that fails leaves no --out behind
 
 
 def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
