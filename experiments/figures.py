@@ -40,6 +40,9 @@ def build_parser():
     p.add_argument("name", nargs="?", help="the panel to run (see --list)")
     p.add_argument("--list", action="store_true", help="list the panels, their paper figure "
                    "and claim, and exit")
+    p.add_argument("--table", metavar="DIR", default=None,
+                   help="print the summary of the finished figure in DIR as a Markdown table "
+                        "(after checking its SHA256SUMS), and exit")
     p.add_argument("--scale", type=float, default=1.0,
                    help="fraction of the paper's training steps (and so of its validations), "
                         "in (0, 1]; every other setting stays the paper's. Below 1 every output "
@@ -78,6 +81,8 @@ def parse_sets(items):
 def parse_args(argv):
     args = build_parser().parse_args(argv)
     cli.check_session(args, argv)
+    if args.table:
+        return args
     if args.list or args.resume:
         if args.name and args.resume:
             raise cli.UsageError("--resume uses the figure's own settings; drop the panel name")
@@ -208,6 +213,14 @@ def main(argv=None) -> int:
         return 2
     if args.list:
         print_list()
+        return 0
+    if args.table:
+        ok, why = store.sealed(args.table)
+        if not ok:
+            print(f"figures.py: error: --table {args.table}: {why}", file=sys.stderr)
+            return 2
+        import json
+        print(figure_report.markdown(json.load(open(os.path.join(args.table, "results.json")))), end="")
         return 0
     runner.start_jax(args.devices)
     try:

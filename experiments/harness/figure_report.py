@@ -225,3 +225,26 @@ def print_summary(results, out, wall):
     print(f"compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s (all sessions); this session "
           f"{wall:.1f} s")
     print(f"results in {out}/ (figure.png, results.json, curves.csv)")
+
+
+def markdown(results) -> str:
+    """The summary of a finished figure as a Markdown table (for REPRODUCTION.md)."""
+    def pm(m, s):
+        if m is None:
+            return "n/a"
+        return f"{m:.2f} ± {s:.2f}" if s is not None else f"{m:.2f}"
+
+    has_success = any("success_final_mean" in r for r in results["summary"])
+    head = ["program", "curve", "final reward", "best reward", "steps to 10% of MPPI-true"]
+    if has_success:
+        head.append("final success")
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for r in results["summary"]:
+        label = r["label"] + (f" (diverged at {r['diverged']['step']:,})" if "diverged" in r else "")
+        cells = [r["program"], label, pm(r["final_mean"], r["final_se"]),
+                 pm(r["best_mean"], r["best_se"]) if r["method"].startswith(("mpq", "ppo")) else "",
+                 str(r.get("steps_to_10pct_of_mppi_true", ""))]
+        if has_success:
+            cells.append(pm(r.get("success_final_mean"), r.get("success_final_se")))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
