@@ -17,15 +17,11 @@ FIG = os.path.join(ROOT, "experiments", "figures.py")
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
 from harness import cli, panels, runner  # noqa: E402
+from test_reliability import _env  # noqa: E402  (the subprocess environment with the test cache)
 
 TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
         "--seeds", "2", "--devices", "1", "--no-progress"]
-
-
-def _env():
-    return dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
-        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
 
 
 def _run(*args):
