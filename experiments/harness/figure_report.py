@@ -143,6 +143,13 @@ def _draw_curves(panel, results, plan, finished, plt):
                              squeeze=False)
     n_curves = sum(1 for p, _ in plan for _ in p.grid if "mpq" in p.methods)
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(n_curves, 1)))
+    # the colour of each MPQ(λ) curve, so that a biased-MPPI line per b can wear its curve's
+    bias_color, i = {}, 0
+    for program, _ in plan:
+        for point in program.grid:
+            if "mpq" in program.methods:
+                bias_color.setdefault(point.bias, colors[i])
+                i += 1
     for col, (key, prefix, ylabel) in enumerate(
             [("reward", "", "average reward")] + ([("success_rate", "success_", "success rate")]
                                                  if has_success else [])):
@@ -168,7 +175,7 @@ def _draw_curves(panel, results, plan, finished, plt):
                     elif base == "mppi-biased":
                         report.dashed(ax, dict(r, label=r["label"].replace(
                             "MPPI (biased model)", "MPPI biased") + f", H={args.horizon}"),
-                            "tab:red" if ":" not in m else colors[min(i, n_curves) - 1],
+                            "tab:red" if ":" not in m else bias_color.get(r["planner_bias"], "tab:red"),
                             "final", prefix)
                     elif base == "ppo":
                         report.dashed(ax, r, "tab:purple", "asymptotic", prefix)
