@@ -212,7 +212,10 @@ def main(argv=None) -> int:
         print(f"figures.py: error: {e}", file=sys.stderr)
         return 2
     if args.list:
-        print_list()
+        try:
+            print_list()
+        except BrokenPipeError:  # e.g. piped into head: the reader has what it wanted
+            sys.stderr.close()
         return 0
     if args.table:
         ok, why = store.sealed(args.table)
