@@ -143,6 +143,7 @@ def _draw_curves(panel, results, plan, finished, plt):
                              squeeze=False)
     n_curves = sum(1 for p, _ in plan for _ in p.grid if "mpq" in p.methods)
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(n_curves, 1)))
+    multi = len([p for p, _ in plan if p.name != "ppo"]) > 1  # label curves by their H
     # the colour of each MPQ(λ) curve, so that a biased-MPPI line per b can wear its curve's
     bias_color, i = {}, 0
     for program, _ in plan:
@@ -156,7 +157,6 @@ def _draw_curves(panel, results, plan, finished, plt):
         ax, i = axes[0, col], 0
         for program, args in plan:
             res, rows = finished[program.name]
-            multi = len([p for p, _ in plan if p.name != "ppo"]) > 1
             for m, r in res["methods"].items():
                 if not m.startswith("mpq"):
                     continue

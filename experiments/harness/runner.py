@@ -226,24 +226,27 @@ def run_methods(session: Session) -> None:
 
 
 # ------------------------------------------------------------------------- work units (ETA)
+def model_steps_validation(args, n_traj):
+    """Model steps of one validation of ``n_traj`` trajectories (every episode plans each step)."""
+    plan = (args.particles + 1) * args.horizon * args.iterations
+    return n_traj * plan * args.eval_episodes * args.episode_length
+
+
 def model_steps_mpq_block(args, n_traj):
     """Model steps of one training block and its validation (what the time is spent on)."""
     plan = (args.particles + 1) * args.horizon * args.iterations
-    return n_traj * plan * (args.eval_every + args.eval_episodes * args.episode_length)
+    return n_traj * plan * args.eval_every + model_steps_validation(args, n_traj)
 
 
 def model_steps_total(args, grid) -> float:
     """Model steps of the whole run (MPPI baselines + MPQ(λ)); PPO is not counted."""
     n_traj = args.seeds * len(grid)
-    plan = (args.particles + 1) * args.horizon * args.iterations
     total = 0.0
     if "mpq" in args.methods:
         blocks = args.steps // args.eval_every
-        total += (model_steps_mpq_block(args, n_traj) * blocks
-                  + n_traj * plan * args.eval_episodes * args.episode_length)
+        total += model_steps_mpq_block(args, n_traj) * blocks + model_steps_validation(args, n_traj)
     n_base = len(baseline_specs(args.methods, grid))
-    total += n_base * args.seeds * plan * args.eval_episodes * args.episode_length
-    return total
+    return total + model_steps_validation(args, n_base * args.seeds)
 
 
 # ------------------------------------------------------------------------- MPPI baselines
@@ -272,8 +275,7 @@ def run_mppi(session: Session, baselines):
     t0 = time.perf_counter()
     result = jax.device_get(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
     prog["timing"]["mppi_run_s"] = time.perf_counter() - t0
-    plan = (args.particles + 1) * args.horizon * args.iterations
-    s.units(len(baselines) * len(s.seeds) * plan * args.eval_episodes * args.episode_length)
+    s.units(model_steps_validation(args, len(baselines) * len(s.seeds)))
     rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
     has_success = s.env.success_steps is not None
     out = {}
@@ -375,7 +377,6 @@ def _mpq_blocks(session, block_c, state, bar, t0):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from mpqjax import train
 
     s, args, prog = session, session.args, session.prog
     history, S = prog["mpq_history"], len(s.seeds)
@@ -384,8 +385,7 @@ def _mpq_blocks(session, block_c, state, bar, t0):
         state, metrics = block_c(state, s.hp, s.starts, jnp.bool_(bool(history)))
         metrics = jax.device_get(metrics)
         s.units(model_steps_mpq_block(args, n_traj) if history
-                else n_traj * (args.particles + 1) * args.horizon * args.iterations
-                * args.eval_episodes * args.episode_length)
+                else model_steps_validation(args, n_traj))
         step = int(np.max(metrics.step))
         if history:
             _check_divergence(s, metrics, step, history[-1]["step"])
