@@ -14,13 +14,16 @@ program once (reported as compile time), then times, median of --repeats:
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
 
-Each is timed twice where the machine has more than one core (or GPU): ``one`` on one device,
-and ``split`` with each planning step's particles split over --devices devices
-(``mpqjax.sharding``; on a CPU the cores are made JAX devices).
+Variants, each timed in the same round-robin: with ``--physics mjx``, ``one`` (one device)
+and, where the machine has more than one core (or GPU), ``split`` with each planning step's
+particles split over --devices devices (``mpqjax.sharding``; on a CPU the cores are made JAX
+devices); with ``--physics c``, ``c``: C MuJoCo through one host callback per planned horizon
+(``mpqjax.c_physics``, its thread pool on every core, one device).
 
     python benchmarks/protocol.py                        # S = 1, 3, 8 at the paper's K = 60, H = 32
     python benchmarks/protocol.py --seeds 3 --particles 30 60 120 240 480 --horizon 32
     python benchmarks/protocol.py --seeds 3 --particles 60 --horizon 16 32 64
+    python benchmarks/protocol.py --env peg --seeds 3 --physics mjx c    # the paper's K, H per task
 """
 
 from __future__ import annotations
@@ -37,8 +40,13 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 3, 8], help="seed batch sizes S")
-    p.add_argument("--particles", type=int, nargs="+", default=[60], help="particles K")
-    p.add_argument("--horizon", type=int, nargs="+", default=[32], help="horizons H")
+    p.add_argument("--env", default="cartpole", help="task (cartpole, peg, peg-mass, pen)")
+    p.add_argument("--physics", nargs="+", default=["mjx", "c"], choices=["mjx", "c"],
+                   help="physics backends to time")
+    p.add_argument("--particles", type=int, nargs="+", default=None,
+                   help="particles K [default: the task's, cartpole 60]")
+    p.add_argument("--horizon", type=int, nargs="+", default=None,
+                   help="horizons H [default: the task's, cartpole 32]")
     p.add_argument("--scan-steps", type=int, default=200, help="real steps per timed call")
     p.add_argument("--eval-episodes", type=int, default=30, help="episodes per validation")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (median reported)")
@@ -48,32 +56,53 @@ def main(argv=None):
     p.add_argument("--no-validation", action="store_true", help="skip timing validations")
     p.add_argument("--out", default="benchmarks/results/protocol.json", help="JSON output")
     args = p.parse_args(argv)
-    sizes = args.seeds + args.particles + args.horizon + [args.scan_steps, args.repeats]
+    import mpqjax.envs as envs
+    if args.env not in envs.names():
+        print(f"protocol.py: error: unknown env {args.env!r}; valid: {', '.join(envs.names())}",
+              file=sys.stderr)
+        return 2
+    sizes = (args.seeds + (args.particles or []) + (args.horizon or [])
+             + [args.scan_steps, args.repeats])
     if min(sizes + [args.devices or 1]) < 1:
         print("protocol.py: error: sizes must be >= 1", file=sys.stderr)
         return 2
 
     import jax
     from planner_step import c_floor_fn, interleaved, split_variants
-    variants, _ = split_variants(jax, args.devices)
     import jax.numpy as jnp
-    import mpqjax.envs as envs
     from mpqjax import evaluate, mppi, train
 
-    env = envs.make("cartpole")
-    hp = train.make_hparams()
+    splits = split_variants(jax, args.devices)[0]  # before any model touches JAX's backend
+    d = envs.make(args.env).defaults
+    args.particles = args.particles or [d.particles]
+    args.horizon = args.horizon or [d.horizon]
+    variants = {}  # name: (env, particle axis, wrap)
+    if "mjx" in args.physics:
+        for name, (axis, wrap) in splits.items():
+            variants[name] = (envs.make(args.env), axis, wrap)
+    if "c" in args.physics:
+        variants["c"] = (envs.make(args.env, physics="c"), None, lambda f: f)
+    env = envs.make(args.env)
+    hp = train.make_hparams(lambda_0=d.lambda_0, lambda_final=d.lambda_final,
+                            discount=d.discount, temperature=d.temperature, variance=d.variance,
+                            step_size=d.step_size, filter_coeffs=d.filter_coeffs, bias=d.bias,
+                            env=env)
     starts = evaluate.validation_starts(env, args.eval_episodes)
+    substeps = env.substeps
     rows = []
     for S in args.seeds:
         for K in args.particles:
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
                 progs, evals = {}, {}
-                for name, (axis, wrap) in variants.items():
+                for name, (v_env, axis, wrap) in variants.items():
                     cfg = train.TrainConfig(
-                        mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis),
-                        total_steps=100_000, eval_every=4000, eval_episodes=args.eval_episodes)
-                    trainer = train.make_train(env, cfg)
+                        mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
+                                             action_dim=env.action_dim),
+                        buffer_size=d.buffer_size, batch_size=d.batch_size,
+                        total_steps=d.total_steps, eval_every=d.eval_every,
+                        eval_episodes=args.eval_episodes, episode_length=env.episode_length)
+                    trainer = train.make_train(v_env, cfg)
                     keys = jax.random.split(jax.random.PRNGKey(0), S)
                     state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
 
@@ -96,7 +125,7 @@ def main(argv=None):
                         evals[name] = (lambda ev=ev, keys=keys, q=state.q.params: ev(keys, q))
                 # Round-robin with the C floor for the same model steps, so load drift on this
                 # shared machine hits every variant alike.
-                floor_call, pool = c_floor_fn(env, S * K, H, 2)
+                floor_call, pool = c_floor_fn(env, S * K, H * substeps, 2)
                 reps = max(1, args.scan_steps // 20)
                 calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)])
                 medians = interleaved(calls, args.repeats)
@@ -104,7 +133,7 @@ def main(argv=None):
                 floor_step = medians["floor"] / reps
                 row["floor_step_ms"] = 1e3 * floor_step
                 val = interleaved(evals, 2) if evals else {}
-                msg = f"S={S} K={K:4d} H={H:3d}:"
+                msg = f"{args.env} S={S} K={K:4d} H={H:3d}:"
                 for name in variants:
                     step_s = medians[name] / args.scan_steps
                     row.update({f"{name}_step_ms": 1e3 * step_s,
@@ -114,8 +143,8 @@ def main(argv=None):
                             f"C floor), compile {row[name + '_compile_s']:4.1f} s")
                     if name in val:
                         n_val = cfg.num_blocks + 1
-                        model_steps = S * K * H * (cfg.total_steps
-                                                   + n_val * args.eval_episodes * 100)
+                        model_steps = S * K * H * (cfg.total_steps + n_val * args.eval_episodes
+                                                   * env.episode_length)
                         predicted = cfg.total_steps * step_s + n_val * val[name]
                         floor_total = model_steps * floor_step / (S * K * H)
                         row.update({f"{name}_validation_s": val[name],
@@ -131,7 +160,8 @@ def main(argv=None):
     print(f"peak RSS {rss_gib:.2f} GiB")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
-        json.dump({"backend": jax.default_backend(), "cpu_count": os.cpu_count(),
+        json.dump({"env": args.env, "backend": jax.default_backend(),
+                   "cpu_count": os.cpu_count(),
                    "devices": [str(d) for d in jax.devices()], "variants": list(variants),
                    "peak_rss_gib": rss_gib, "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")

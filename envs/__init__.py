@@ -7,14 +7,15 @@ from __future__ import annotations
 
 from typing import Callable
 
-from mpqjax.envs.base import Env, TaskDefaults
+from mpqjax.envs.base import PHYSICS, Env, TaskDefaults
 
-_REGISTRY: dict[str, Callable[[], Env]] = {}
-_CACHE: dict[str, Env] = {}
+_REGISTRY: dict[str, Callable[..., Env]] = {}
+_CACHE: dict[tuple[str, str], Env] = {}
 
 
-def register(name: str, factory: Callable[[], Env]) -> None:
-    """Adds a task under ``name`` (a factory, so heavy models load only when asked for)."""
+def register(name: str, factory: Callable[..., Env]) -> None:
+    """Adds a task under ``name`` (a factory taking ``physics=``, so heavy models load only when
+    asked for)."""
     _REGISTRY[name] = factory
 
 
@@ -23,34 +24,39 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make(name: str) -> Env:
-    """The task called ``name`` (one shared instance per name, so jit caches are reused).
+def make(name: str, physics: str = "mjx") -> Env:
+    """The task called ``name`` on the ``physics`` backend: "mjx" (MJX-JAX, any device) or "c"
+    (C MuJoCo on the host's CPUs, through ``mpqjax.c_physics``). One shared instance per (name,
+    physics), so jit caches are reused.
 
     Raises:
       KeyError: with the list of valid names, for an unknown name.
+      ValueError: for an unknown physics.
     """
     if name not in _REGISTRY:
         raise KeyError(f"unknown env {name!r}; valid names: {', '.join(names())}")
-    if name not in _CACHE:
-        _CACHE[name] = _REGISTRY[name]()
-    return _CACHE[name]
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+    if (name, physics) not in _CACHE:
+        _CACHE[name, physics] = _REGISTRY[name](physics=physics)
+    return _CACHE[name, physics]
 
 
-def _cartpole() -> Env:
+def _cartpole(physics: str) -> Env:
     from mpqjax.envs.cartpole import CartpoleSwingup
-    return CartpoleSwingup()
+    return CartpoleSwingup(physics=physics)
 
 
-def _peg(bias: str) -> Callable[[], Env]:
-    def factory() -> Env:
+def _peg(bias: str) -> Callable[..., Env]:
+    def factory(physics: str) -> Env:
         from mpqjax.envs.peg import PegInsertion
-        return PegInsertion(bias)
+        return PegInsertion(bias, physics=physics)
     return factory
 
 
-def _pen() -> Env:
+def _pen(physics: str) -> Env:
     from mpqjax.envs.pen import InHandPen
-    return InHandPen()
+    return InHandPen(physics=physics)
 
 
 register("cartpole", _cartpole)
@@ -58,4 +64,4 @@ register("pen", _pen)
 register("peg", _peg("sensor"))
 register("peg-mass", _peg("mass"))
 
-__all__ = ["Env", "TaskDefaults", "make", "names", "register"]
+__all__ = ["PHYSICS", "Env", "TaskDefaults", "make", "names", "register"]

@@ -59,6 +59,9 @@ class TaskDefaults:
     ppo_eval_every: int
 
 
+PHYSICS = ("mjx", "c")
+
+
 def physics_steps(model: Any, data: Any, n: int) -> Any:
     """``n`` MuJoCo steps (substeps of one control step) under ``lax.scan``; ctrl held."""
     mjx = import_mjx()
@@ -88,6 +91,9 @@ class Env(abc.ABC):
     bias_range: tuple[Optional[float], Optional[float]] = (-1.0, None)
     bias_low_inclusive: bool = False
     bias_meaning: str = "the planner's masses x (1 + b)"
+    physics: str = "mjx"  # "mjx" (MJX-JAX) or "c" (C MuJoCo through mpqjax.c_physics)
+    c_fields: tuple[str, ...] = ()  # mjx.Model fields make_models may change (sent to C)
+    _c: Any = None  # the mpqjax.c_physics.CPhysics of physics="c"
 
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)
@@ -115,6 +121,73 @@ class Env(abc.ABC):
     def observe(self, model: Any, state: Any) -> jax.Array:
         """Observation [obs_dim] of a state (the Q-network's input)."""
 
+    # ----------------------------------------------------------------- physics backends
+    def _init_physics(self, physics: str, mj_model: Any) -> None:
+        """Selects the backend; tasks call it from ``__init__`` after building ``_data``."""
+        if physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+        self.physics = physics
+        self._c = None
+        if physics == "c":
+            from mpqjax.c_physics import CPhysics
+            from mpqjax.mppi import Dynamics
+            self._c = CPhysics(mj_model, self.c_fields, self.substeps)
+            self._dynamics = Dynamics(self.step, self.rollout)
+
+    def advance(self, model: Any, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
+                mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+        """One control step (``substeps`` MuJoCo steps, ctrl held) of the physics alone.
+
+        model: the ``mjx.Model``; qpos [nq], qvel [nv], ctrl [nu], mocap_pos [nmocap, 3] or None.
+        Returns (qpos, qvel) after it, from MJX or from C MuJoCo (``physics``).
+        """
+        if self._c is None:
+            data = self._data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+            if mocap_pos is not None:
+                data = data.replace(mocap_pos=mocap_pos)
+            data = physics_steps(model, data, self.substeps)
+            return data.qpos, data.qvel
+        q, v = self.advance_many(model, qpos, qvel, ctrl[None],
+                                 None if mocap_pos is None else mocap_pos[None])
+        return q[0], v[0]
+
+    def advance_many(self, model: Any, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
+                     mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+        """T control steps of open-loop physics: ctrl [T, nu], mocap_pos [T, nmocap, 3] or None
+        -> (qpos [T, nq], qvel [T, nv]) after each. With ``physics="c"`` this is one host call
+        (C MuJoCo's thread pool; under ``vmap``, one call for the whole batch)."""
+        if self._c is not None:
+            from mpqjax.c_physics import model_fields
+            return self._c.rollout(model_fields(model, self.c_fields), qpos, qvel, ctrl, mocap_pos)
+
+        def body(carry, x):
+            q, v = self.advance(model, carry[0], carry[1], x[0], x[1])
+            return (q, v), (q, v)
+
+        xs = (ctrl, mocap_pos)
+        return jax.lax.scan(body, (qpos, qvel), xs)[1]
+
+    def rollout(self, model: Any, state: Any, actions: jax.Array) -> tuple[Any, jax.Array]:
+        """Whole-horizon rollout: actions [H, A] -> (states s_0..s_H, a pytree with leading
+        axis [H + 1], and costs c_0..c_{H-1} [H]), equal to H calls of ``step``.
+
+        The physics runs as one ``advance_many`` (so with ``physics="c"``, one host call per
+        planned horizon, which the planner uses through ``dynamics``). Tasks with this fast
+        path override it; the default scans ``step``.
+        """
+        def body(s, a):
+            s_next, c = self.step(model, s, a)
+            return s_next, (s_next, c)
+
+        _, (states, costs) = jax.lax.scan(body, state, actions)
+        return _prepend(state, states), costs
+
+    @property
+    def dynamics(self) -> Any:
+        """What the planner should step: ``step`` itself (MJX), or with ``physics="c"`` a
+        ``mpqjax.mppi.Dynamics`` that also offers the whole-horizon ``rollout``."""
+        return self.step if self._c is None else self._dynamics
+
     def in_success(self, model: Any, state: Any) -> jax.Array:
         """[] bool: does ``state`` meet the task's success condition (tasks with success_steps)."""
         del model, state
@@ -123,3 +196,8 @@ class Env(abc.ABC):
     def reward(self, cost: jax.Array) -> jax.Array:
         """Per-step reward reported in results: minus the cost."""
         return -cost
+
+
+def _prepend(first: Any, rest: Any) -> Any:
+    """Pytree ``first`` (no leading axis) stacked before ``rest`` ([T, ...]) -> [T + 1, ...]."""
+    return jax.tree.map(lambda x, xs: jax.numpy.concatenate([x[None], xs], axis=0), first, rest)

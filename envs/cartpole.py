@@ -64,12 +64,15 @@ class CartpoleSwingup(Env):
         total_steps=100_000, eval_every=4000, eval_episodes=30,
         ppo_steps=20_000_000, ppo_eval_every=40_000)
 
-    def __init__(self, xml_path: str = XML_PATH):
+    c_fields = BIASED_FIELDS
+
+    def __init__(self, xml_path: str = XML_PATH, physics: str = "mjx"):
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)
         self._nominal = mjx.put_model(self.mj_model, impl="jax")
         # Template for the fields of mjx.Data that (qpos, qvel, ctrl) do not determine; MJX
         # recomputes every derived quantity in each step.
         self._data = mjx.make_data(self.mj_model, impl="jax")
+        self._init_physics(physics, self.mj_model)
 
     def nominal_model(self) -> mjx.Model:
         return self._nominal
@@ -96,9 +99,17 @@ class CartpoleSwingup(Env):
              action: jax.Array) -> tuple[CartpoleState, jax.Array]:
         chex.assert_shape(action, (self.action_dim,))
         action = jnp.clip(action, self.action_low, self.action_high)
-        data = self._data.replace(qpos=state.qpos, qvel=state.qvel, ctrl=action)
-        data = mjx.step(model, data)
-        return CartpoleState(data.qpos, data.qvel), self.cost(state, action)
+        qpos, qvel = self.advance(model, state.qpos, state.qvel, action)
+        return CartpoleState(qpos, qvel), self.cost(state, action)
+
+    def rollout(self, model: mjx.Model, state: CartpoleState,
+                actions: jax.Array) -> tuple[CartpoleState, jax.Array]:
+        actions = jnp.clip(actions, self.action_low, self.action_high)
+        qpos, qvel = self.advance_many(model, state.qpos, state.qvel, actions)
+        states = CartpoleState(jnp.concatenate([state.qpos[None], qpos]),
+                               jnp.concatenate([state.qvel[None], qvel]))
+        costs = jax.vmap(self.cost)(jax.tree.map(lambda x: x[:-1], states), actions)
+        return states, costs
 
     def observe(self, model: mjx.Model, state: CartpoleState) -> jax.Array:
         del model

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mpqjax.envs.base import Env, TaskDefaults, import_mjx, physics_steps
+from mpqjax.envs.base import Env, TaskDefaults, import_mjx
 
 mjx = import_mjx()
 
@@ -89,10 +89,13 @@ class PegInsertion(Env):
     action_low = -np.ones(7, np.float32)
     action_high = np.ones(7, np.float32)
 
-    def __init__(self, bias: str = "sensor", xml_path: str = XML_PATH):
+    def __init__(self, bias: str = "sensor", xml_path: str = XML_PATH, physics: str = "mjx"):
         if bias not in ("sensor", "mass"):
             raise ValueError(f"bias must be 'sensor' or 'mass', got {bias!r}")
         self.bias_kind = bias
+        # the sensor bias lives in PegModel (the mocap hole), not in the mjx.Model
+        self.c_fields = () if bias == "sensor" else ("body_mass", "body_inertia",
+                                                     "body_subtreemass")
         self.name = "peg" if bias == "sensor" else "peg-mass"
         if bias == "sensor":
             self.bias_range = (-1.0, 0.0)
@@ -113,6 +116,7 @@ class PegInsertion(Env):
         self._data = mjx.make_data(self.mj_model, impl="jax")
         self._tip_id = self.mj_model.site("peg_tip").id
         self._peg = self.mj_model.body("peg").id
+        self._init_physics(physics, self.mj_model)
 
     def nominal_model(self) -> PegModel:
         sigma = SENSOR_SIGMA if self.bias_kind == "sensor" else 0.0
@@ -142,9 +146,6 @@ class PegInsertion(Env):
         return mask
 
     # ----------------------------------------------------------------- physics
-    def _believed_hole(self, model: PegModel, state: PegState) -> jax.Array:
-        return state.hole + model.reading_weight * (state.target - state.hole)
-
     def _tip(self, model: PegModel, qpos: jax.Array) -> jax.Array:
         data = mjx.kinematics(model.mjx, self._data.replace(qpos=qpos))
         return data.site_xpos[self._tip_id]
@@ -170,14 +171,36 @@ class PegInsertion(Env):
              action: jax.Array) -> tuple[PegState, jax.Array]:
         chex.assert_shape(action, (self.action_dim,))
         action = jnp.clip(action, self.action_low, self.action_high)
-        hole = self._believed_hole(model, state)
-        data = self._data.replace(qpos=state.qpos, qvel=state.qvel, ctrl=action,
-                                  mocap_pos=hole[None])
-        data = physics_steps(model.mjx, data, SUBSTEPS)
-        k_read, k_next = jax.random.split(state.key)
-        target = self._read(k_read, model, hole)
-        ee = self._tip(model, data.qpos)
-        return PegState(data.qpos, data.qvel, hole, target, ee, k_next), self.cost(state)
+        hole, target, k_next = self._sense(model, state.hole, state.target, state.key)
+        qpos, qvel = self.advance(model.mjx, state.qpos, state.qvel, action, hole[None])
+        ee = self._tip(model, qpos)
+        return PegState(qpos, qvel, hole, target, ee, k_next), self.cost(state)
+
+    def _sense(self, model: PegModel, hole: jax.Array, target: jax.Array,
+               key: chex.PRNGKey) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The non-physical part of a step: where this world puts the hole (the mocap body) and
+        the sensor's next reading of it; (hole, target, next key)."""
+        hole = hole + model.reading_weight * (target - hole)
+        k_read, k_next = jax.random.split(key)
+        return hole, self._read(k_read, model, hole), k_next
+
+    def rollout(self, model: PegModel, state: PegState,
+                actions: jax.Array) -> tuple[PegState, jax.Array]:
+        actions = jnp.clip(actions, self.action_low, self.action_high)
+        # The hole and the readings do not depend on the arm: their whole sequence first, then
+        # the physics with the hole as a per-step mocap input.
+        def sense(carry, _):
+            out = self._sense(model, *carry)
+            return out, out
+
+        _, (holes, targets, keys) = jax.lax.scan(
+            sense, (state.hole, state.target, state.key), None, length=actions.shape[0])
+        qpos, qvel = self.advance_many(model.mjx, state.qpos, state.qvel, actions,
+                                       holes[:, None])
+        ee = jax.vmap(self._tip, in_axes=(None, 0))(model, qpos)
+        states = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), state,
+                              PegState(qpos, qvel, holes, targets, ee, keys))
+        return states, jax.vmap(self.cost)(jax.tree.map(lambda x: x[:-1], states))
 
     def observe(self, model: PegModel, state: PegState) -> jax.Array:
         del model

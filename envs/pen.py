@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mpqjax.envs.base import Env, TaskDefaults, import_mjx, physics_steps
+from mpqjax.envs.base import Env, TaskDefaults, import_mjx
 
 mjx = import_mjx()
 
@@ -185,7 +185,9 @@ class InHandPen(Env):
         total_steps=75_000, eval_every=3000, eval_episodes=30,
         ppo_steps=20_000_000, ppo_eval_every=40_000)
 
-    def __init__(self, spec: mujoco.MjSpec | None = None):
+    c_fields = ("body_mass", "body_inertia", "body_subtreemass", "pair_friction", "geom_friction")
+
+    def __init__(self, spec: mujoco.MjSpec | None = None, physics: str = "mjx"):
         spec = spec or build_spec()
         self.mj_model = spec.compile()
         m = self.mj_model
@@ -201,6 +203,7 @@ class InHandPen(Env):
         # pose from (qpos, qvel) without the hand's kinematics.
         self._pen_only = self._pen_model(spec)
         self._pen_data = mjx.make_data(self._pen_only_mj, impl="jax")
+        self._init_physics(physics, m)
 
     def _pen_model(self, spec: mujoco.MjSpec) -> mjx.Model:
         s = mujoco.MjSpec()
@@ -262,9 +265,19 @@ class InHandPen(Env):
         chex.assert_shape(action, (self.action_dim,))
         action = jnp.clip(action, self.action_low, self.action_high)
         ctrl = self._act_mean + action * self._act_half
-        data = self._data.replace(qpos=state.qpos, qvel=state.qvel, ctrl=ctrl)
-        data = physics_steps(model, data, SUBSTEPS)
-        return PenState(data.qpos, data.qvel, state.goal), self.cost(state)
+        qpos, qvel = self.advance(model, state.qpos, state.qvel, ctrl)
+        return PenState(qpos, qvel, state.goal), self.cost(state)
+
+    def rollout(self, model: mjx.Model, state: PenState,
+                actions: jax.Array) -> tuple[PenState, jax.Array]:
+        actions = jnp.clip(actions, self.action_low, self.action_high)
+        ctrl = self._act_mean + actions * self._act_half
+        qpos, qvel = self.advance_many(model, state.qpos, state.qvel, ctrl)
+        horizon = actions.shape[0]
+        states = PenState(jnp.concatenate([state.qpos[None], qpos]),
+                          jnp.concatenate([state.qvel[None], qvel]),
+                          jnp.broadcast_to(state.goal, (horizon + 1, 3)))
+        return states, jax.vmap(self.cost)(jax.tree.map(lambda x: x[:-1], states))
 
     def observe(self, model: mjx.Model, state: PenState) -> jax.Array:
         del model

@@ -51,6 +51,9 @@ def build_parser():
     p.add_argument("--no-ppo", action="store_true",
                    help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
                         "steps per seed at scale 1: about 15 min per seed on a 2-core CPU)")
+    p.add_argument("--physics", choices=("mjx", "c"), default=None,
+                   help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread pool) "
+                        "[default: c on a CPU, mjx on a GPU]; written into figure.json")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a size of every program, for smoke tests and what-ifs: "
                         + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
@@ -132,8 +135,10 @@ def read_spec(out: str) -> dict:
 def program_args(panel, program, spec, devices, no_progress):
     """run.py's namespace for one program of the panel, scaled and fully checked."""
     import mpqjax.envs as envs
+    # figures from before --physics ran on MJX
     args = cli.settings_namespace(**program.settings, methods=list(program.methods),
-                                  seeds=spec["seeds"], devices=devices, no_progress=no_progress)
+                                  seeds=spec["seeds"], devices=devices, no_progress=no_progress,
+                                  physics=spec.get("physics", "mjx"))
     env = envs.make(args.env)
     sets = spec.get("set", {})
     for k, v in sets.items():
@@ -236,7 +241,8 @@ def main(argv=None) -> int:
         else:
             panel = panels.PANELS[args.name]
             spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
-                    "ppo": not args.no_ppo, "set": args.set, "devices": args.devices}
+                    "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
+                    "physics": args.physics or cli.default_physics()}
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)
             out = args.out or store.default_out(f"fig-{panel.name}")

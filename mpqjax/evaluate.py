@@ -99,7 +99,7 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
 
     def planner(k, plan_state, s):
         action, plan_state, _ = mppi.plan(k, config, params, plan_state, planner_model, s,
-                                          env.step, q_fn)
+                                          mppi.planner_dynamics(env), q_fn)
         return action, plan_state
 
     return run_controller(key, env, true_model, starts, episode_length, planner,

@@ -22,7 +22,10 @@ iteration's particles (as the authors' code), or the weighted mean ``sum_k w_k S
 
 The dynamics are any pure function ``step_fn(model, state, action) -> (next_state, cost)`` where
 ``cost = c(state, action)``; the learned value is any ``q_fn(model, state, action) -> scalar``. MJX is
-one such dynamics (``mpqjax.envs``); a user's own pure-JAX model is another.
+one such dynamics (``mpqjax.envs``); a user's own pure-JAX model is another. A ``step_fn`` may also
+offer a whole-horizon rollout (``Dynamics``): the planner then calls it once per particle instead
+of scanning ``step_fn``, which is how C MuJoCo runs one host call per planned horizon
+(``mpqjax.c_physics``).
 """
 
 from __future__ import annotations
@@ -42,6 +45,29 @@ StepFn = Callable[[Any, Any, jax.Array], tuple[Any, jax.Array]]
 QFn = Callable[[Any, Any, jax.Array], jax.Array]
 
 VALUE_MODES = ("softmin", "mean")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Dynamics:
+    """A ``step_fn`` with a whole-horizon fast path.
+
+    Attributes:
+      step: ``(model, s, a) -> (s', c(s, a))``; calling the object calls it.
+      rollout: ``(model, s_0, actions [H, A]) -> (states s_0..s_H [H + 1, ...], costs [H])``,
+        equal to H calls of ``step`` (e.g. one batched host call to C MuJoCo under ``vmap``).
+    """
+
+    step: StepFn
+    rollout: Callable[[Any, Any, jax.Array], tuple[Any, jax.Array]]
+
+    def __call__(self, model, state, action):
+        return self.step(model, state, action)
+
+
+def planner_dynamics(env: Any) -> StepFn:
+    """What to plan with on ``env``: its ``dynamics`` (a ``Dynamics`` when the task has a
+    whole-horizon fast path, e.g. ``physics="c"``), else its ``step``."""
+    return getattr(env, "dynamics", env.step)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,21 +225,24 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
       model: dynamics model pytree (e.g. an ``mjx.Model``), passed to ``step_fn``.
       state: initial state pytree s_0.
       actions: [H, A] actions a_0..a_{H-1}.
-      step_fn: ``(model, s, a) -> (s', c(s, a))``.
+      step_fn: ``(model, s, a) -> (s', c(s, a))``, or a ``Dynamics`` (its ``rollout`` is used).
       q_fn: ``(model, s, a) -> Qhat(s, a)``, or None for Qhat = 0 (plain MPC).
     Returns:
       costs [H] = c_0..c_{H-1} and values [H+1] = q_0..q_H with q_H = Qhat(s_H, a_{H-1}).
     """
+    if isinstance(step_fn, Dynamics):
+        all_states, costs = step_fn.rollout(model, state, actions)
+    else:
+        def body(s, a):
+            s_next, c = step_fn(model, s, a)
+            return s_next, (s, c)
 
-    def body(s, a):
-        s_next, c = step_fn(model, s, a)
-        return s_next, (s, c)
-
-    last, (states, costs) = jax.lax.scan(body, state, actions)
+        last, (states, costs) = jax.lax.scan(body, state, actions)
+        all_states = None if q_fn is None else jax.tree.map(
+            lambda xs, x: jnp.concatenate([xs, x[None]], axis=0), states, last)
     if q_fn is None:
         return costs, jnp.zeros((actions.shape[0] + 1,), costs.dtype)
     # All H + 1 Q evaluations as one batched call after the physics, not one per scan step.
-    all_states = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]], axis=0), states, last)
     all_actions = jnp.concatenate([actions, actions[-1:]], axis=0)
     q = jax.vmap(q_fn, in_axes=(None, 0, 0))(model, all_states, all_actions)
     return costs, q.astype(costs.dtype)

@@ -291,8 +291,8 @@ class Trainer:
         lam = self.lambda_at(state.step, hparams)
         params = self.mppi_params(hparams, lam)
         action, plan_state, info = mppi.plan(k_plan, cfg.mppi, params, state.plan_state,
-                                             biased_model, state.env_state, env.step,
-                                             self.q_fn(state.q.params))
+                                             biased_model, state.env_state,
+                                             mppi.planner_dynamics(env), self.q_fn(state.q.params))
         obs = env.observe(true_model, state.env_state)
         next_env_state, cost = env.step(true_model, state.env_state, action)
         done = state.episode_step + 1 >= cfg.episode_length
@@ -356,7 +356,7 @@ class Trainer:
 
         def value(k, s, mean):
             _, _, info = mppi.plan(k, self.config.mppi, params, mppi.MPPIState(mean),
-                                   biased_model, s, self.env.step, q_fn)
+                                   biased_model, s, mppi.planner_dynamics(self.env), q_fn)
             return info.value
 
         keys = jax.random.split(key, jax.tree.leaves(states)[0].shape[0])

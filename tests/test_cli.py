@@ -11,7 +11,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = os.path.join(ROOT, "experiments", "run.py")
 TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-        "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--devices", "2", "--no-progress"]
+        "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--physics", "mjx", "--devices", "2",
+        "--no-progress"]
 
 
 def run(*args, timeout=600):
@@ -46,6 +47,8 @@ def test_help_explains_every_flag():
     (["--no-such-flag"], "unrecognized arguments"),
     (["--steps", "ten"], "invalid int value"),
     (["--devices", "0"], "--devices must be >= 1"),
+    (["--physics", "gpu"], "invalid choice: 'gpu'"),
+    (["--physics", "c", "--devices", "2"], "C MuJoCo's thread pool already uses every core"),
     (["--steps", "1000000000000", "--eval-every", "1000"], "overflows the program's int32"),
     (["--variance", "inf"], "--variance must be a finite number"),
     (["--temperature", "inf"], "--temperature must be a finite number"),
@@ -99,13 +102,14 @@ def test_tiny_peg_run_reports_success_rate(tmp_path):
     out = tmp_path / "peg"
     r = run("--env", "peg", "--methods", "mppi-true,mppi-biased", "--seeds", "1",
             "--eval-episodes", "2", "--particles", "4", "--horizon", "2", "--episode-length", "10",
-            "--devices", "2", "--no-progress", "--out", str(out))
+            "--physics", "c", "--no-progress", "--out", str(out))
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())
     for m in ("mppi-true", "mppi-biased"):
         rate = res["methods"][m]["success_final_mean"]
         assert 0.0 <= rate <= 1.0
     assert res["methods"]["mppi-biased"]["planner_bias"] == -1.0  # the noiseless-sensor model
+    assert res["physics"] == "c" and res["config"]["physics"] == "c"
     rows = (out / "curves.csv").read_text().splitlines()
     assert all(row.split(",")[4] != "" for row in rows[1:])  # success_rate filled in
     assert "final success" in r.stdout

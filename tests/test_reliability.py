@@ -20,7 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = os.path.join(ROOT, "experiments", "run.py")
 FLAGS = ["--steps", "40", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
          "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-         "--methods", "mpq,mppi-true", "--devices", "2", "--no-progress"]
+         "--methods", "mpq,mppi-true", "--physics", "c", "--no-progress"]
 
 
 def _env():

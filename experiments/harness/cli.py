@@ -38,6 +38,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The settings of one run (shared by run.py and, as defaults, by every figure)."""
     p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion, noisy target sensor), "
                         "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation)")
+    p.add_argument("--physics", choices=("mjx", "c"), default=None,
+                   help="physics of the true world and of every planner: mjx (MJX-JAX, the one "
+                        "for GPUs) or c (C MuJoCo on the CPU's cores, one host call per planned "
+                        "horizon; mpqjax.c_physics) [default: c on a CPU, where it is faster "
+                        "for every task (benchmarks/task_step.py, README), mjx on a GPU]")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))
     p.add_argument("--steps", type=int, default=None,
@@ -179,6 +184,7 @@ def resolve(args, env, grid=None) -> None:
     """
     d = env.defaults
     pick = lambda v, default: default if v is None else v
+    args.physics = pick(getattr(args, "physics", None), default_physics())
     args.steps = pick(args.steps, d.total_steps)
     args.eval_every = pick(args.eval_every, d.eval_every)
     args.eval_episodes = pick(args.eval_episodes, d.eval_episodes)
@@ -331,6 +337,12 @@ def check_memory(args, env, n_traj: int) -> None:
                          "--horizon, --seeds or --eval-episodes")
 
 
+def default_physics() -> str:
+    """c on a CPU (C MuJoCo beats MJX-JAX there on every task), mjx on an accelerator."""
+    import jax
+    return "c" if jax.default_backend() == "cpu" else "mjx"
+
+
 def planner_devices(args, available):
     """--devices, or all ``available`` devices but at most one per 8 particles (below that a
     device's share is too small to pay for the split)."""
@@ -342,6 +354,11 @@ def planner_devices(args, available):
 def planner_mesh(jax, args):
     """The mesh the particles are split over, or None for one device; raises UsageError."""
     from mpqjax import sharding
+    if getattr(args, "physics", "mjx") == "c":
+        if args.devices not in (None, 1):
+            raise UsageError(f"--devices {args.devices} splits MJX's particles; with --physics c "
+                             "C MuJoCo's thread pool already uses every core (drop --devices)")
+        return None
     devices = jax.local_devices()
     n = planner_devices(args, len(devices))
     if n > len(devices):

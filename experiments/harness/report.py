@@ -139,6 +139,7 @@ def build_results(session, jax):
                   value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
     results = {"env": args.env, "config": config, "versions": versions(),
+               "physics": getattr(args, "physics", "mjx"),
                "machine": dict(machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
                "methods": methods, "timing": prog["timing"]}
     if "mppi-true" in methods:
@@ -238,8 +239,9 @@ def plot(results, rows, path, args):
     ax = axes[0, 0]
     _paper_panel(ax, results, rows, args, "reward", "", "average reward")
     n = args.seeds
+    physics = getattr(args, "physics", "mjx")
     ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
-                 f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.)", fontsize=10)
+                 f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.), {physics} physics", fontsize=10)
     if has_success:
         ax_s = axes[0, 1]
         _paper_panel(ax_s, results, rows, args, "success_rate", "success_", "success rate")

@@ -545,7 +545,7 @@ def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py"
     import jax
     import mpqjax.envs as envs
     from harness import cli
-    env = envs.make(args.env)
+    env = envs.make(args.env, physics=args.physics)
     mesh = cli.planner_mesh(jax, args)  # before creating out: a bad --devices writes nothing
     if prog is None:
         store.prepare_out(out)

@@ -151,4 +151,6 @@ def load_resume(out: str, prog_name: str = "run.py"):
     except Exception as e:  # digest passed but orbax cannot read it: not ours to trust
         raise UsageError(f"--resume {out}: checkpoint {step} cannot be read ({type(e).__name__})")
     args = argparse.Namespace(**prog["args"])
+    if getattr(args, "physics", None) is None:  # runs from before --physics were all MJX
+        args.physics = "mjx"
     return args, prog, step

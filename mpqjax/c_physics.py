@@ -1,0 +1,235 @@
+"""C MuJoCo as a pure JAX function: whole batches of rollouts in one host callback.
+
+MJX-JAX on a CPU pays 4-7x C MuJoCo's cost for contact-rich scenes (DESIGN.md sec. 7). On a CPU a
+task can instead step C MuJoCo from inside the same jitted, scanned program: ``CPhysics.rollout``
+is a ``jax.pure_callback`` that runs ``mujoco.rollout.Rollout`` (a C++ thread pool kept alive for
+the life of the object) on every row of the batch at once. Under ``vmap`` (particles, seeds,
+validation episodes, a bias grid) it stays **one** host call: the callback uses
+``vmap_method="expand_dims"``, so each ``vmap`` level adds a leading axis (of size 1 for the
+arguments it does not batch) and the callback broadcasts them itself.
+
+The models stay traced: the task names the ``mjx.Model`` fields its bias may change (masses,
+inertias, frictions); their values travel into the callback with the states, and each distinct
+set of values gets its own ``MjModel`` copy (cached by the values' bytes, so a bias sweep of G
+points keeps G + 1 copies). Everything else of the ``MjModel`` is the nominal model's.
+
+Semantics, per row: set (qpos, qvel), zero warm start, then T control steps of ``substeps``
+``mj_step`` calls each with ``ctrl[t]`` (and ``mocap_pos[t]``) held; return (qpos, qvel) after
+each control step. C MuJoCo computes in float64; inputs are float32 from JAX and outputs are
+rounded back to float32. The constraint solver's warm start carries over between the steps of
+one call (as C MuJoCo stepping does) and starts at zero in each call, which is also what the MJX
+tasks do at every control step; so a T-step call and T one-step calls agree exactly without
+contacts and to the solver's tolerance with them.
+
+A row whose inputs are not all finite is not simulated: its outputs are NaN (C MuJoCo would
+silently reset such a state to ``qpos0`` and warn), which the planner and the training loop treat
+exactly as they treat a diverged MJX rollout.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import os
+import threading
+from typing import Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+_S = mujoco.mjtState
+_FULL = int(_S.mjSTATE_FULLPHYSICS)
+
+
+def _offset(model: mujoco.MjModel, spec: int, component: int) -> int:
+    """Start of ``component`` inside a state vector of ``spec`` (components are laid out in the
+    order of their bits, mj_getState's order)."""
+    return mujoco.mj_stateSize(model, spec & (component - 1))
+
+
+def default_threads() -> int:
+    """The C thread pool's size: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class CPhysics:
+    """Batched C MuJoCo rollouts of one model family, callable from traced JAX code.
+
+    Args:
+      mj_model: the nominal ``MjModel`` (copied; the caller's is never modified).
+      fields: names of ``MjModel``/``mjx.Model`` fields that the traced model may change (they are
+        passed into every call and written into the C model copies).
+      substeps: ``mj_step`` calls per control step (ctrl and mocap held).
+      nthread: size of C MuJoCo's thread pool (default: the CPUs this process may use).
+      cache_size: distinct field values kept as ``MjModel`` copies (least recently used dropped).
+    """
+
+    def __init__(self, mj_model: mujoco.MjModel, fields: Sequence[str], substeps: int = 1,
+                 nthread: Optional[int] = None, cache_size: int = 256):
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        self.mj_model = copy.copy(mj_model)
+        self.fields = tuple(fields)
+        self.substeps = int(substeps)
+        self.nthread = default_threads() if nthread is None else int(nthread)
+        self.cache_size = cache_size
+        m = self.mj_model
+        self.nq, self.nv, self.nu, self.nmocap = m.nq, m.nv, m.nu, m.nmocap
+        self._shapes = {f: np.shape(getattr(m, f)) for f in self.fields}
+        self._sizes = {f: int(np.prod(s)) for f, s in self._shapes.items()}
+        self._nstate = mujoco.mj_stateSize(m, _FULL)
+        self._qpos_at = _offset(m, _FULL, int(_S.mjSTATE_QPOS))
+        self._qvel_at = _offset(m, _FULL, int(_S.mjSTATE_QVEL))
+        self._time_at = _offset(m, _FULL, int(_S.mjSTATE_TIME))
+        self._spec = int(_S.mjSTATE_CTRL) | (int(_S.mjSTATE_MOCAP_POS) if self.nmocap else 0)
+        self._ctrl_at = _offset(m, self._spec, int(_S.mjSTATE_CTRL))
+        self._mocap_at = _offset(m, self._spec, int(_S.mjSTATE_MOCAP_POS))
+        self._ncontrol = mujoco.mj_stateSize(m, self._spec)
+        # The initial state of every row: the model's full physics state at qpos0, then
+        # overwritten with each row's (qpos, qvel); time 0, no actuator activations.
+        d = mujoco.MjData(m)
+        self._state0 = np.empty(self._nstate)
+        mujoco.mj_getState(m, d, self._state0, _FULL)
+        self._mocap0 = np.asarray(d.mocap_pos, np.float64).copy()
+        self._pool: Optional[mj_rollout.Rollout] = None
+        self._datas: list = []
+        self._models: collections.OrderedDict = collections.OrderedDict()
+        self._lock = threading.Lock()  # one pool, possibly called from several XLA threads
+        self.calls = 0  # host calls made (benchmarks and tests count them)
+
+    def __hash__(self):
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+    def __getstate__(self):  # the pool and the C model copies are per process
+        raise TypeError("CPhysics holds a C thread pool; build a new one in each process")
+
+    # ---------------------------------------------------------------- traced side
+    def rollout(self, fields: dict, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
+                mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+        """T control steps of C MuJoCo from (qpos, qvel) on the model with ``fields``.
+
+        Args:
+          fields: {name: traced value} for every name in ``self.fields`` (e.g. from the task's
+            ``mjx.Model``), the shapes of the ``MjModel`` fields.
+          qpos: [nq], qvel: [nv] initial state.
+          ctrl: [T, nu] controls of each control step.
+          mocap_pos: [T, nmocap, 3] mocap body positions of each step (models with mocap bodies;
+            None keeps the model's).
+        Returns:
+          qpos [T, nq] and qvel [T, nv] after each control step (float32; NaN for a row whose
+          inputs were not finite).
+        Works under ``vmap`` (one host call for the whole batch) and ``jit``; not differentiable.
+        """
+        if set(fields) != set(self.fields):
+            raise ValueError(f"fields must be exactly {self.fields}, got {tuple(fields)}")
+        steps = ctrl.shape[-2]
+        if ctrl.shape[-1] != self.nu or qpos.shape[-1] != self.nq or qvel.shape[-1] != self.nv:
+            raise ValueError(f"expected qpos [{self.nq}], qvel [{self.nv}], ctrl [T, {self.nu}], "
+                             f"got {qpos.shape}, {qvel.shape}, {ctrl.shape}")
+        f32 = jnp.float32
+        flat = jnp.concatenate([jnp.ravel(jnp.asarray(fields[f], f32)) for f in self.fields]) \
+            if self.fields else jnp.zeros((0,), f32)
+        if mocap_pos is None:
+            mocap_pos = jnp.broadcast_to(jnp.asarray(self._mocap0, f32), (steps, self.nmocap, 3))
+        args = (flat, jnp.asarray(qpos, f32), jnp.asarray(qvel, f32), jnp.asarray(ctrl, f32),
+                jnp.asarray(mocap_pos, f32).reshape(steps, self.nmocap * 3))
+        out = (jax.ShapeDtypeStruct((steps, self.nq), f32),
+               jax.ShapeDtypeStruct((steps, self.nv), f32))
+        return jax.pure_callback(self._host, out, *args, vmap_method="expand_dims")
+
+    # ------------------------------------------------------------------ host side
+    def _model_for(self, values: np.ndarray) -> mujoco.MjModel:
+        key = values.tobytes()
+        m = self._models.get(key)
+        if m is not None:
+            self._models.move_to_end(key)
+            return m
+        m = copy.copy(self.mj_model)
+        at = 0
+        for f in self.fields:
+            n = self._sizes[f]
+            getattr(m, f)[...] = values[at:at + n].reshape(self._shapes[f])
+            at += n
+        self._models[key] = m
+        if len(self._models) > self.cache_size:
+            self._models.popitem(last=False)
+        return m
+
+    def _host(self, flat, qpos, qvel, ctrl, mocap):
+        """The callback: numpy arrays with leading batch axes (size 1 where not batched)."""
+        core = {"flat": 1, "qpos": 1, "qvel": 1, "ctrl": 2, "mocap": 2}
+        arrays = dict(flat=np.asarray(flat), qpos=np.asarray(qpos), qvel=np.asarray(qvel),
+                      ctrl=np.asarray(ctrl), mocap=np.asarray(mocap))
+        batch = np.broadcast_shapes(*(a.shape[:a.ndim - core[k]] for k, a in arrays.items()))
+        rows = int(np.prod(batch))
+        steps = arrays["ctrl"].shape[-2]
+
+        def full(name):
+            a = arrays[name]
+            return np.broadcast_to(a, batch + a.shape[a.ndim - core[name]:]).reshape(
+                (rows,) + a.shape[a.ndim - core[name]:])
+
+        # One C model per distinct field values, found on the fields' own (small) batch.
+        f = arrays["flat"]
+        f_batch = f.shape[:-1]
+        f_rows = f.reshape(int(np.prod(f_batch)), f.shape[-1])
+        which = np.broadcast_to(np.arange(len(f_rows)).reshape(f_batch), batch).reshape(-1)
+        q, v, c, mo = full("qpos"), full("qvel"), full("ctrl"), full("mocap")
+        finite = (np.isfinite(q).all(-1) & np.isfinite(v).all(-1)
+                  & np.isfinite(c).all((-1, -2)) & np.isfinite(mo).all((-1, -2)))
+        finite &= np.isfinite(f_rows).all(-1)[which]
+        out_q = np.full((rows, steps, self.nq), np.nan, np.float32)
+        out_v = np.full((rows, steps, self.nv), np.nan, np.float32)
+        ok = np.flatnonzero(finite)
+        self.calls += 1
+        if ok.size:
+            with self._lock:
+                per_row = [self._model_for(f_rows[i]) for i in range(len(f_rows))]
+                models = [per_row[i] for i in which[ok]]
+                state = self._simulate(models, q[ok], v[ok], c[ok], mo[ok])
+            n = self.substeps
+            out_q[ok] = state[:, n - 1::n, self._qpos_at:self._qpos_at + self.nq]
+            out_v[ok] = state[:, n - 1::n, self._qvel_at:self._qvel_at + self.nv]
+        shape = batch + (steps,)
+        return out_q.reshape(shape + (self.nq,)), out_v.reshape(shape + (self.nv,))
+
+    def _simulate(self, models, q, v, c, mocap) -> np.ndarray:
+        """state [rows, T * substeps, nstate] of C MuJoCo's thread pool."""
+        rows, steps = c.shape[0], c.shape[1]
+        if self._pool is None:
+            self._pool = mj_rollout.Rollout(nthread=self.nthread)
+            self._datas = [mujoco.MjData(self.mj_model) for _ in range(max(1, self.nthread))]
+        init = np.tile(self._state0, (rows, 1))
+        init[:, self._qpos_at:self._qpos_at + self.nq] = q
+        init[:, self._qvel_at:self._qvel_at + self.nv] = v
+        control = np.empty((rows, steps, self._ncontrol))
+        control[:, :, self._ctrl_at:self._ctrl_at + self.nu] = c
+        if self.nmocap:
+            control[:, :, self._mocap_at:self._mocap_at + 3 * self.nmocap] = mocap
+        if self.substeps > 1:
+            control = np.repeat(control, self.substeps, axis=1)
+        state, _ = self._pool.rollout(
+            models, self._datas, init, control, control_spec=self._spec,
+            initial_warmstart=np.zeros((rows, self.nv)))
+        return state
+
+    def close(self) -> None:
+        """Stops the thread pool (a later call starts a new one)."""
+        with self._lock:
+            if self._pool is not None:
+                self._pool.close()
+            self._pool = None
+
+
+def model_fields(model, names: Sequence[str]) -> dict:
+    """{name: model.name} of an ``mjx.Model`` (traced values for ``CPhysics.rollout``)."""
+    return {n: getattr(model, n) for n in names}
