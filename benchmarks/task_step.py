@@ -7,8 +7,13 @@ For each task it times, round-robin in one process (``planner_step.interleaved``
   state (physics, all substeps, and the task's cost);
 - ``mjx_split``: the same with the K sequences divided between --devices devices (on a CPU, its
   cores made JAX devices; ``jax.shard_map``), as the planner splits its particles;
+- ``c``: the task's C MuJoCo backend (``physics="c"``) as the planner runs it:
+  ``jit(vmap(env.rollout))``, one host callback for all K sequences and H steps (the physics
+  on a thread pool of every core, then the costs in JAX);
+- ``c_per_step``: the same backend called once per control step (``scan(env.step)``): why the
+  planner takes the whole-horizon path;
 - ``c_1t`` / ``c_2t``: ``mujoco.rollout`` of the same K x H x substeps physics steps, 1 and 2
-  threads, on the same (patched) ``MjModel``.
+  threads, on the same (patched) ``MjModel``: the floor.
 
 Compile time is reported apart from the steady state (median of --repeats). Prints a table and
 writes JSON (--out).
@@ -78,7 +83,19 @@ def main(argv=None):
                 return jax.lax.scan(lambda s, a: env.step(model, s, a), state, acts)[1]
             return jax.vmap(one)(actions)
 
-        fns = {"mjx": (rollout, (model, state, actions))}
+        env_c = envs.make(name, physics="c")
+
+        def rollout_c(model, state, actions):
+            return jax.vmap(lambda a: env_c.rollout(model, state, a)[1])(actions)
+
+        def per_step_c(model, state, actions):
+            def one(acts):
+                return jax.lax.scan(lambda s, a: env_c.step(model, s, a), state, acts)[1]
+            return jax.vmap(one)(actions)
+
+        fns = {"mjx": (rollout, (model, state, actions)),
+               "c": (rollout_c, (model, state, actions)),
+               "c_per_step": (per_step_c, (model, state, actions))}
         if mesh is not None and K % mesh.size == 0:  # shard_map needs equal shares
             fns["mjx_split"] = (jax.shard_map(
                 rollout, mesh=mesh, in_specs=(P(), P(), P(sharding.AXIS)),
@@ -102,7 +119,10 @@ def main(argv=None):
                **{f"{k}_ms": 1e3 * v for k, v in med.items()},
                "mjx_us_per_physics_step": 1e6 * med["mjx"] / physics,
                "c_1t_us_per_physics_step": 1e6 * med["c_1t"] / physics,
-               "mjx_over_c_1t": med["mjx"] / med["c_1t"], "mjx_over_c_2t": med["mjx"] / med["c_2t"]}
+               "mjx_over_c_1t": med["mjx"] / med["c_1t"], "mjx_over_c_2t": med["mjx"] / med["c_2t"],
+               "c_compile_s": secs["c"], "c_over_c_2t": med["c"] / med["c_2t"],
+               "c_per_step_over_c_2t": med["c_per_step"] / med["c_2t"],
+               "mjx_over_c": med["mjx"] / med["c"]}
         split_msg = ""
         if "mjx_split" in med:
             row["mjx_split_over_c_2t"] = med["mjx_split"] / med["c_2t"]
@@ -114,7 +134,9 @@ def main(argv=None):
               f"({row['mjx_us_per_physics_step']:6.1f} us/step), C 1t {row['c_1t_ms']:8.1f} ms "
               f"({row['c_1t_us_per_physics_step']:5.1f} us/step), C 2t {row['c_2t_ms']:8.1f} ms; "
               f"MJX/C1t {row['mjx_over_c_1t']:5.2f}x, MJX/C2t {row['mjx_over_c_2t']:5.2f}x; "
-              f"compile {row['compile_s']:.1f} s{split_msg}", flush=True)
+              f"compile {row['compile_s']:.1f} s{split_msg}; backend c {row['c_ms']:.1f} ms = "
+              f"{row['c_over_c_2t']:.2f}x C2t (per step {row['c_per_step_over_c_2t']:.2f}x), "
+              f"compile {row['c_compile_s']:.2f} s", flush=True)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"rows": rows, "backend": jax.default_backend(),
