@@ -131,8 +131,13 @@ class Env(abc.ABC):
         if physics == "c":
             from mpqjax.c_physics import CPhysics
             from mpqjax.mppi import Dynamics
-            self._c = CPhysics(mj_model, self.c_fields, self.substeps)
+            self._c = CPhysics(self.c_model(mj_model), self.c_fields, self.substeps)
             self._dynamics = Dynamics(self.step, self.rollout)
+
+    def c_model(self, mj_model: Any) -> Any:
+        """The MjModel C MuJoCo steps: the task's own, or (override) the same system with
+        sensors that let the task read quantities from C instead of recomputing them."""
+        return mj_model
 
     def advance(self, model: Any, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
                 mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
@@ -147,15 +152,17 @@ class Env(abc.ABC):
                 data = data.replace(mocap_pos=mocap_pos)
             data = physics_steps(model, data, self.substeps)
             return data.qpos, data.qvel
-        q, v = self.advance_many(model, qpos, qvel, ctrl[None],
-                                 None if mocap_pos is None else mocap_pos[None])
+        q, v, _ = self.advance_many(model, qpos, qvel, ctrl[None],
+                                    None if mocap_pos is None else mocap_pos[None])
         return q[0], v[0]
 
     def advance_many(self, model: Any, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
-                     mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+                     mocap_pos: Optional[jax.Array] = None
+                     ) -> tuple[jax.Array, jax.Array, Optional[jax.Array]]:
         """T control steps of open-loop physics: ctrl [T, nu], mocap_pos [T, nmocap, 3] or None
-        -> (qpos [T, nq], qvel [T, nv]) after each. With ``physics="c"`` this is one host call
-        (C MuJoCo's thread pool; under ``vmap``, one call for the whole batch)."""
+        -> (qpos [T, nq], qvel [T, nv], sensors) after each. With ``physics="c"`` this is one
+        host call (C MuJoCo's thread pool; under ``vmap``, one call for the whole batch) and
+        sensors [T, nsensordata] are the C model's sensors at those states; None with MJX."""
         if self._c is not None:
             from mpqjax.c_physics import model_fields
             return self._c.rollout(model_fields(model, self.c_fields), qpos, qvel, ctrl, mocap_pos)
@@ -165,7 +172,7 @@ class Env(abc.ABC):
             return (q, v), (q, v)
 
         xs = (ctrl, mocap_pos)
-        return jax.lax.scan(body, (qpos, qvel), xs)[1]
+        return jax.lax.scan(body, (qpos, qvel), xs)[1] + (None,)
 
     def rollout(self, model: Any, state: Any, actions: jax.Array) -> tuple[Any, jax.Array]:
         """Whole-horizon rollout: actions [H, A] -> (states s_0..s_H, a pytree with leading

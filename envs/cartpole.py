@@ -105,7 +105,7 @@ class CartpoleSwingup(Env):
     def rollout(self, model: mjx.Model, state: CartpoleState,
                 actions: jax.Array) -> tuple[CartpoleState, jax.Array]:
         actions = jnp.clip(actions, self.action_low, self.action_high)
-        qpos, qvel = self.advance_many(model, state.qpos, state.qvel, actions)
+        qpos, qvel, _ = self.advance_many(model, state.qpos, state.qvel, actions)
         states = CartpoleState(jnp.concatenate([state.qpos[None], qpos]),
                                jnp.concatenate([state.qvel[None], qvel]))
         costs = jax.vmap(self.cost)(jax.tree.map(lambda x: x[:-1], states), actions)

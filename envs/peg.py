@@ -111,12 +111,23 @@ class PegInsertion(Env):
             buffer_size=3000, batch_size=64, bias=-1.0 if bias == "sensor" else 1.0,
             lambda_0=1.0, lambda_final=0.85, total_steps=75_000, eval_every=3000,
             eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000)
+        self._xml_path = xml_path
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)
         self._mjx = mjx.put_model(self.mj_model, impl="jax")
         self._data = mjx.make_data(self.mj_model, impl="jax")
         self._tip_id = self.mj_model.site("peg_tip").id
         self._peg = self.mj_model.body("peg").id
         self._init_physics(physics, self.mj_model)
+
+    def c_model(self, mj_model: mujoco.MjModel) -> mujoco.MjModel:
+        """The same arm, peg and hole with one sensor: the peg tip's world position."""
+        spec = mujoco.MjSpec.from_file(self._xml_path)
+        spec.add_sensor(name="peg_tip_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname="peg_tip")
+        m = spec.compile()
+        assert (m.nq, m.nv, m.nu, m.nbody) == (mj_model.nq, mj_model.nv, mj_model.nu,
+                                               mj_model.nbody)
+        return m
 
     def nominal_model(self) -> PegModel:
         sigma = SENSOR_SIGMA if self.bias_kind == "sensor" else 0.0
@@ -195,9 +206,10 @@ class PegInsertion(Env):
 
         _, (holes, targets, keys) = jax.lax.scan(
             sense, (state.hole, state.target, state.key), None, length=actions.shape[0])
-        qpos, qvel = self.advance_many(model.mjx, state.qpos, state.qvel, actions,
-                                       holes[:, None])
-        ee = jax.vmap(self._tip, in_axes=(None, 0))(model, qpos)
+        qpos, qvel, tips = self.advance_many(model.mjx, state.qpos, state.qvel, actions,
+                                             holes[:, None])
+        # C MuJoCo's own kinematics gives the tip (c_model's sensor); MJX recomputes it
+        ee = jax.vmap(self._tip, in_axes=(None, 0))(model, qpos) if tips is None else tips
         states = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), state,
                               PegState(qpos, qvel, holes, targets, ee, keys))
         return states, jax.vmap(self.cost)(jax.tree.map(lambda x: x[:-1], states))

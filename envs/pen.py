@@ -272,7 +272,7 @@ class InHandPen(Env):
                 actions: jax.Array) -> tuple[PenState, jax.Array]:
         actions = jnp.clip(actions, self.action_low, self.action_high)
         ctrl = self._act_mean + actions * self._act_half
-        qpos, qvel = self.advance_many(model, state.qpos, state.qvel, ctrl)
+        qpos, qvel, _ = self.advance_many(model, state.qpos, state.qvel, ctrl)
         horizon = actions.shape[0]
         states = PenState(jnp.concatenate([state.qpos[None], qpos]),
                           jnp.concatenate([state.qvel[None], qvel]),

@@ -15,7 +15,10 @@ points keeps G + 1 copies). Everything else of the ``MjModel`` is the nominal mo
 
 Semantics, per row: set (qpos, qvel), zero warm start, then T control steps of ``substeps``
 ``mj_step`` calls each with ``ctrl[t]`` (and ``mocap_pos[t]``) held; return (qpos, qvel) after
-each control step. C MuJoCo computes in float64; inputs are float32 from JAX and outputs are
+each control step, and the model's sensors (if it has any) at each of those states: a task can
+read, e.g., a site's position from C MuJoCo's own kinematics instead of recomputing it in JAX.
+``mj_step`` evaluates sensors at the state it starts from, so the sensors of the state after the
+last control step come from one extra physics step whose result is dropped. C MuJoCo computes in float64; inputs are float32 from JAX and outputs are
 rounded back to float32. The constraint solver's warm start carries over between the steps of
 one call (as C MuJoCo stepping does) and starts at zero in each call, which is also what the MJX
 tasks do at every control step; so a T-step call and T one-step calls agree exactly without
@@ -62,7 +65,9 @@ class CPhysics:
     """Batched C MuJoCo rollouts of one model family, callable from traced JAX code.
 
     Args:
-      mj_model: the nominal ``MjModel`` (copied; the caller's is never modified).
+      mj_model: the nominal ``MjModel`` (copied; the caller's is never modified). It may carry
+        sensors that the MJX model lacks (e.g. a framepos of a site): the model must otherwise be
+        the MJX model's, so that both backends simulate the same system.
       fields: names of ``MjModel``/``mjx.Model`` fields that the traced model may change (they are
         passed into every call and written into the C model copies).
       substeps: ``mj_step`` calls per control step (ctrl and mocap held).
@@ -81,6 +86,7 @@ class CPhysics:
         self.cache_size = cache_size
         m = self.mj_model
         self.nq, self.nv, self.nu, self.nmocap = m.nq, m.nv, m.nu, m.nmocap
+        self.nsensordata = m.nsensordata
         self._shapes = {f: np.shape(getattr(m, f)) for f in self.fields}
         self._sizes = {f: int(np.prod(s)) for f, s in self._shapes.items()}
         self._nstate = mujoco.mj_stateSize(m, _FULL)
@@ -114,7 +120,8 @@ class CPhysics:
 
     # ---------------------------------------------------------------- traced side
     def rollout(self, fields: dict, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array,
-                mocap_pos: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+                mocap_pos: Optional[jax.Array] = None
+                ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """T control steps of C MuJoCo from (qpos, qvel) on the model with ``fields``.
 
         Args:
@@ -125,8 +132,8 @@ class CPhysics:
           mocap_pos: [T, nmocap, 3] mocap body positions of each step (models with mocap bodies;
             None keeps the model's).
         Returns:
-          qpos [T, nq] and qvel [T, nv] after each control step (float32; NaN for a row whose
-          inputs were not finite).
+          qpos [T, nq], qvel [T, nv] after each control step and the sensors there
+          [T, nsensordata] (float32; NaN for a row whose inputs were not finite).
         Works under ``vmap`` (one host call for the whole batch) and ``jit``; not differentiable.
         """
         if set(fields) != set(self.fields):
@@ -143,7 +150,8 @@ class CPhysics:
         args = (flat, jnp.asarray(qpos, f32), jnp.asarray(qvel, f32), jnp.asarray(ctrl, f32),
                 jnp.asarray(mocap_pos, f32).reshape(steps, self.nmocap * 3))
         out = (jax.ShapeDtypeStruct((steps, self.nq), f32),
-               jax.ShapeDtypeStruct((steps, self.nv), f32))
+               jax.ShapeDtypeStruct((steps, self.nv), f32),
+               jax.ShapeDtypeStruct((steps, self.nsensordata), f32))
         return jax.pure_callback(self._host, out, *args, vmap_method="expand_dims")
 
     # ------------------------------------------------------------------ host side
@@ -189,21 +197,29 @@ class CPhysics:
         finite &= np.isfinite(f_rows).all(-1)[which]
         out_q = np.full((rows, steps, self.nq), np.nan, np.float32)
         out_v = np.full((rows, steps, self.nv), np.nan, np.float32)
+        out_s = np.full((rows, steps, self.nsensordata), np.nan, np.float32)
         ok = np.flatnonzero(finite)
         self.calls += 1
         if ok.size:
             with self._lock:
                 per_row = [self._model_for(f_rows[i]) for i in range(len(f_rows))]
-                models = [per_row[i] for i in which[ok]]
-                state = self._simulate(models, q[ok], v[ok], c[ok], mo[ok])
+                # one model for every row where it is (the wrapper then checks it once)
+                models = (per_row[0] if len(per_row) == 1
+                          else [per_row[i] for i in which[ok]])
+                state, sensors = self._simulate(models, q[ok], v[ok], c[ok], mo[ok])
             n = self.substeps
-            out_q[ok] = state[:, n - 1::n, self._qpos_at:self._qpos_at + self.nq]
-            out_v[ok] = state[:, n - 1::n, self._qvel_at:self._qvel_at + self.nv]
+            after = state[:, n - 1:steps * n:n]
+            out_q[ok] = after[..., self._qpos_at:self._qpos_at + self.nq]
+            out_v[ok] = after[..., self._qvel_at:self._qvel_at + self.nv]
+            if self.nsensordata:
+                out_s[ok] = sensors[:, n::n]  # evaluated at the start of the next step
         shape = batch + (steps,)
-        return out_q.reshape(shape + (self.nq,)), out_v.reshape(shape + (self.nv,))
+        return (out_q.reshape(shape + (self.nq,)), out_v.reshape(shape + (self.nv,)),
+                out_s.reshape(shape + (self.nsensordata,)))
 
-    def _simulate(self, models, q, v, c, mocap) -> np.ndarray:
-        """state [rows, T * substeps, nstate] of C MuJoCo's thread pool."""
+    def _simulate(self, models, q, v, c, mocap) -> tuple[np.ndarray, np.ndarray]:
+        """state [rows, T * substeps (+ 1 with sensors), nstate] and sensordata of C MuJoCo's
+        thread pool."""
         rows, steps = c.shape[0], c.shape[1]
         if self._pool is None:
             self._pool = mj_rollout.Rollout(nthread=self.nthread)
@@ -217,10 +233,11 @@ class CPhysics:
             control[:, :, self._mocap_at:self._mocap_at + 3 * self.nmocap] = mocap
         if self.substeps > 1:
             control = np.repeat(control, self.substeps, axis=1)
-        state, _ = self._pool.rollout(
+        if self.nsensordata:  # one more step: the sensors of the last state
+            control = np.concatenate([control, control[:, -1:]], axis=1)
+        return self._pool.rollout(
             models, self._datas, init, control, control_spec=self._spec,
             initial_warmstart=np.zeros((rows, self.nv)))
-        return state
 
     def close(self) -> None:
         """Stops the thread pool (a later call starts a new one)."""
