@@ -94,6 +94,7 @@ class Env(abc.ABC):
     physics: str = "mjx"  # "mjx" (MJX-JAX) or "c" (C MuJoCo through mpqjax.c_physics)
     c_fields: tuple[str, ...] = ()  # mjx.Model fields make_models may change (sent to C)
     _c: Any = None  # the mpqjax.c_physics.CPhysics of physics="c"
+    cpu_physics: str = "c"  # the faster backend on a CPU (benchmarks/protocol.py): the CLI's default
 
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)

@@ -65,6 +65,9 @@ class CartpoleSwingup(Env):
         ppo_steps=20_000_000, ppo_eval_every=40_000)
 
     c_fields = BIASED_FIELDS
+    # No contacts: MJX's training program, particles split over the cores, beats C MuJoCo's
+    # callback here (benchmarks/protocol.py: 10.4 vs 22.7 ms per step of 3 seeds, README)
+    cpu_physics = "mjx"
 
     def __init__(self, xml_path: str = XML_PATH, physics: str = "mjx"):
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)

@@ -53,7 +53,8 @@ def build_parser():
                         "steps per seed at scale 1: about 15 min per seed on a 2-core CPU)")
     p.add_argument("--physics", choices=("mjx", "c"), default=None,
                    help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread pool) "
-                        "[default: c on a CPU, mjx on a GPU]; written into figure.json")
+                        "[default: the task's: on a CPU mjx for cartpole, c for peg and pen; "
+                        "mjx on a GPU]; written into figure.json and results.json")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a size of every program, for smoke tests and what-ifs: "
                         + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
@@ -138,7 +139,7 @@ def program_args(panel, program, spec, devices, no_progress):
     # figures from before --physics ran on MJX
     args = cli.settings_namespace(**program.settings, methods=list(program.methods),
                                   seeds=spec["seeds"], devices=devices, no_progress=no_progress,
-                                  physics=spec.get("physics", "mjx"))
+                                  physics=spec.get("physics", "mjx"))  # None: the task's
     env = envs.make(args.env)
     sets = spec.get("set", {})
     for k, v in sets.items():
@@ -242,7 +243,7 @@ def main(argv=None) -> int:
             panel = panels.PANELS[args.name]
             spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
                     "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
-                    "physics": args.physics or cli.default_physics()}
+                    "physics": args.physics}  # None: each task's default
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)
             out = args.out or store.default_out(f"fig-{panel.name}")

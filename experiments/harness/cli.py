@@ -41,8 +41,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics", choices=("mjx", "c"), default=None,
                    help="physics of the true world and of every planner: mjx (MJX-JAX, the one "
                         "for GPUs) or c (C MuJoCo on the CPU's cores, one host call per planned "
-                        "horizon; mpqjax.c_physics) [default: c on a CPU, where it is faster "
-                        "for every task (benchmarks/task_step.py, README), mjx on a GPU]")
+                        "horizon; mpqjax.c_physics) [default on a CPU: the faster one for the "
+                        "task (benchmarks/protocol.py, README): mjx for cartpole, c for peg, "
+                        "peg-mass and pen; on a GPU: mjx]")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))
     p.add_argument("--steps", type=int, default=None,
@@ -184,7 +185,7 @@ def resolve(args, env, grid=None) -> None:
     """
     d = env.defaults
     pick = lambda v, default: default if v is None else v
-    args.physics = pick(getattr(args, "physics", None), default_physics())
+    args.physics = pick(getattr(args, "physics", None), default_physics(env))
     args.steps = pick(args.steps, d.total_steps)
     args.eval_every = pick(args.eval_every, d.eval_every)
     args.eval_episodes = pick(args.eval_episodes, d.eval_episodes)
@@ -337,10 +338,11 @@ def check_memory(args, env, n_traj: int) -> None:
                          "--horizon, --seeds or --eval-episodes")
 
 
-def default_physics() -> str:
-    """c on a CPU (C MuJoCo beats MJX-JAX there on every task), mjx on an accelerator."""
+def default_physics(env) -> str:
+    """On a CPU the task's faster backend (``env.cpu_physics``, measured with
+    benchmarks/protocol.py), on an accelerator mjx."""
     import jax
-    return "c" if jax.default_backend() == "cpu" else "mjx"
+    return getattr(env, "cpu_physics", "mjx") if jax.default_backend() == "cpu" else "mjx"
 
 
 def planner_devices(args, available):
