@@ -92,7 +92,6 @@ class CPhysics:
         self._nstate = mujoco.mj_stateSize(m, _FULL)
         self._qpos_at = _offset(m, _FULL, int(_S.mjSTATE_QPOS))
         self._qvel_at = _offset(m, _FULL, int(_S.mjSTATE_QVEL))
-        self._time_at = _offset(m, _FULL, int(_S.mjSTATE_TIME))
         self._spec = int(_S.mjSTATE_CTRL) | (int(_S.mjSTATE_MOCAP_POS) if self.nmocap else 0)
         self._ctrl_at = _offset(m, self._spec, int(_S.mjSTATE_CTRL))
         self._mocap_at = _offset(m, self._spec, int(_S.mjSTATE_MOCAP_POS))
