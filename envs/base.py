@@ -62,6 +62,18 @@ class TaskDefaults:
 PHYSICS = ("mjx", "c")
 
 
+def put_model(m: Any) -> Any:
+    """``mjx.put_model(m, impl="jax")`` on this process's first device. MJX's default is
+    ``jax.devices()[0]``, which in a multi-process run is process 0's: every other process
+    would hold its models on a device it cannot address."""
+    return import_mjx().put_model(m, impl="jax", device=jax.local_devices()[0])
+
+
+def make_data(m: Any) -> Any:
+    """``mjx.make_data(m, impl="jax")`` on this process's first device (see ``put_model``)."""
+    return import_mjx().make_data(m, impl="jax", device=jax.local_devices()[0])
+
+
 def physics_steps(model: Any, data: Any, n: int) -> Any:
     """``n`` MuJoCo steps (substeps of one control step) under ``lax.scan``; ctrl held."""
     mjx = import_mjx()

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mpqjax.envs import base
 from mpqjax.envs.base import Env, TaskDefaults, import_mjx
 
 mjx = import_mjx()
@@ -71,10 +72,10 @@ class CartpoleSwingup(Env):
 
     def __init__(self, xml_path: str = XML_PATH, physics: str = "mjx"):
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)
-        self._nominal = mjx.put_model(self.mj_model, impl="jax")
+        self._nominal = base.put_model(self.mj_model)
         # Template for the fields of mjx.Data that (qpos, qvel, ctrl) do not determine; MJX
         # recomputes every derived quantity in each step.
-        self._data = mjx.make_data(self.mj_model, impl="jax")
+        self._data = base.make_data(self.mj_model)
         self._init_physics(physics, self.mj_model)
 
     def nominal_model(self) -> mjx.Model:

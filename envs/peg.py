@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mpqjax.envs import base
 from mpqjax.envs.base import Env, TaskDefaults, import_mjx
 
 mjx = import_mjx()
@@ -113,8 +114,8 @@ class PegInsertion(Env):
             eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000)
         self._xml_path = xml_path
         self.mj_model = mujoco.MjModel.from_xml_path(xml_path)
-        self._mjx = mjx.put_model(self.mj_model, impl="jax")
-        self._data = mjx.make_data(self.mj_model, impl="jax")
+        self._mjx = base.put_model(self.mj_model)
+        self._data = base.make_data(self.mj_model)
         self._tip_id = self.mj_model.site("peg_tip").id
         self._peg = self.mj_model.body("peg").id
         self._init_physics(physics, self.mj_model)

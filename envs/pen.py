@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mpqjax.envs import base
 from mpqjax.envs.base import Env, TaskDefaults, import_mjx
 
 mjx = import_mjx()
@@ -191,8 +192,8 @@ class InHandPen(Env):
         spec = spec or build_spec()
         self.mj_model = spec.compile()
         m = self.mj_model
-        self._nominal = mjx.put_model(m, impl="jax")
-        self._data = mjx.make_data(m, impl="jax")
+        self._nominal = base.put_model(m)
+        self._data = base.make_data(m)
         self._pen = m.body("Object").id
         self._pen_geom = m.geom("pen").id
         self._top, self._bottom = m.site("object_top").id, m.site("object_bottom").id
@@ -202,7 +203,7 @@ class InHandPen(Env):
         # The pen is a child of the world with its own 6 joints: a one-body model gives its
         # pose from (qpos, qvel) without the hand's kinematics.
         self._pen_only = self._pen_model(spec)
-        self._pen_data = mjx.make_data(self._pen_only_mj, impl="jax")
+        self._pen_data = base.make_data(self._pen_only_mj)
         self._init_physics(physics, m)
 
     def _pen_model(self, spec: mujoco.MjSpec) -> mjx.Model:
@@ -218,7 +219,7 @@ class InHandPen(Env):
         for name in ("object_top", "object_bottom"):
             body.add_site(name=name, pos=m.site_pos[m.site(name).id])
         self._pen_only_mj = s.compile()
-        return mjx.put_model(self._pen_only_mj, impl="jax")
+        return base.put_model(self._pen_only_mj)
 
     def nominal_model(self) -> mjx.Model:
         return self._nominal

@@ -24,7 +24,7 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, figure_report, panels, runner, store  # noqa: E402
+from harness import cli, cluster, figure_report, panels, runner, store  # noqa: E402
 
 SPEC = "figure.json"
 
@@ -161,13 +161,19 @@ def programs_of(panel, spec):
     return progs
 
 
+def check_processes(panel, spec):
+    if cluster.count() > 1 and panel.ppo and spec["ppo"]:
+        raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
+
+
 # ------------------------------------------------------------------------- running
 def run_figure(panel, spec, out, devices, no_progress):
     progs = programs_of(panel, spec)
     plan = [(p, program_args(panel, p, spec, devices, no_progress)) for p in progs]
     total = sum(runner.model_steps_total(a, list(p.grid)) for p, a in plan)
     from tqdm import tqdm
-    bar = tqdm(total=total / 1e6, unit="M model steps", desc=panel.name, disable=no_progress,
+    bar = tqdm(total=total / 1e6, unit="M model steps", desc=panel.name,
+               disable=no_progress or not cluster.is_main(),
                dynamic_ncols=True, smoothing=0.1, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} "
                "{unit} [{elapsed}<{remaining}{postfix}]")
     finished = {}
@@ -192,6 +198,7 @@ def run_figure(panel, spec, out, devices, no_progress):
 def _open(program, args, sub, out, bar, no_progress):
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
+    cluster.barrier("program-start")  # every process looks at the folder as it is now
     if os.path.isdir(os.path.join(sub, "checkpoints")) and os.listdir(os.path.join(sub, "checkpoints")):
         saved, prog, step = store.load_resume(sub, "figures.py")
         saved.no_progress = no_progress
@@ -206,7 +213,8 @@ def _open(program, args, sub, out, bar, no_progress):
         return session
     if os.path.isdir(sub):  # started but nothing saved: begin it again
         import shutil
-        shutil.rmtree(sub)
+        if cluster.is_main():
+            shutil.rmtree(sub)
     return runner.open_run(args, list(program.grid), sub, **common)
 
 
@@ -214,9 +222,17 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = parse_args(argv)
+        cluster_cfg = (None if args.list or args.table
+                       else cluster.check(args, bool(args.resume)))
+        if cluster_cfg is not None and args.name and not args.no_ppo \
+                and panels.PANELS[args.name].ppo:
+            raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
     except cli.UsageError as e:
         print(f"figures.py: error: {e}", file=sys.stderr)
         return 2
+    if cluster_cfg is not None and not cluster.is_child():
+        return cluster.supervise("figures.py", os.path.abspath(__file__), argv,
+                                 args.out or args.resume)
     if args.list:
         try:
             print_list()
@@ -231,7 +247,7 @@ def main(argv=None) -> int:
         import json
         print(figure_report.markdown(json.load(open(os.path.join(args.table, "results.json")))), end="")
         return 0
-    runner.start_jax(args.devices)
+    runner.start_jax(args.devices, cluster_cfg)
     try:
         if args.resume:
             out = args.resume
@@ -239,16 +255,22 @@ def main(argv=None) -> int:
             if store.sealed(out)[0]:
                 raise cli.UsageError(f"--resume {out}: that figure has finished (results.json exists)")
             panel = panels.PANELS[spec["name"]]
+            check_processes(panel, spec)
         else:
             panel = panels.PANELS[args.name]
             spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
                     "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
                     "physics": args.physics}  # None: each task's default
+            check_processes(panel, spec)
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)
             out = args.out or store.default_out(f"fig-{panel.name}")
-            store.prepare_out(out)
-            store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
+            store.check_out(out)
+            cluster.barrier("figure-out-checked")
+            if cluster.is_main():
+                store.prepare_out(out)
+                store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
+            cluster.barrier("figure-out-made")
     except cli.UsageError as e:
         print(f"figures.py: error: {e}", file=sys.stderr)
         return 2
@@ -258,7 +280,8 @@ def main(argv=None) -> int:
         # a resumed figure keeps its own device count unless --devices says otherwise
         devices = args.devices if args.devices is not None else spec.get("devices")
         plan, finished = run_figure(panel, spec, out, devices, args.no_progress)
-        results = figure_report.write(panel, spec, plan, finished, out)
+        results = figure_report.write(panel, spec, plan, finished, out) \
+            if cluster.is_main() else None
     except runner.Stop as e:
         print(f"figures.py: {e}", file=sys.stderr)
         return e.code
@@ -270,9 +293,10 @@ def main(argv=None) -> int:
               f"checkpoints are in {out}; resume with: python experiments/figures.py --resume {out}",
               file=sys.stderr)
         runner.exit_now(1)
-    figure_report.print_summary(results, out, time.perf_counter() - t0)
+    if cluster.is_main():
+        figure_report.print_summary(results, out, time.perf_counter() - t0)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cluster.leave(main()))

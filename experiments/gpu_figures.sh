@@ -17,6 +17,17 @@ scale="${SCALE:-1.0}"
 panels="${PANELS:-$(python experiments/figures.py --list | awk 'NF && $0 !~ /^ / {print $1}')}"
 mkdir -p "$out"
 python -c "import jax; print('devices:', jax.devices())"
+# Several GPUs: one process per GPU, the panel's trajectories split over them
+# (experiments/local_processes.sh). PPO runs in one process only, so there it is left out of the
+# panels (--no-ppo) and runs once at the end on one GPU: experiments/run.py --methods ppo.
+gpus=$(nvidia-smi -L 2>/dev/null | grep -c '^GPU' || true)
+launch=()
+ppo=()
+if [[ "${gpus:-0}" -gt 1 ]]; then
+  launch=(env N="$gpus" GPUS=1 bash experiments/local_processes.sh)
+  ppo=(--no-ppo)
+  echo "$gpus GPUs: one process each"
+fi
 for name in $panels; do
   dir="$out/$name-s$scale"
   if [[ -f "$dir/SHA256SUMS" ]] && (cd "$dir" && sha256sum -c --quiet SHA256SUMS); then
@@ -24,9 +35,18 @@ for name in $panels; do
   fi
   echo "== $name (scale $scale)"
   if [[ -d "$dir" ]]; then
-    python experiments/figures.py --resume "$dir" --no-progress
+    "${launch[@]}" python experiments/figures.py --resume "$dir" --no-progress
   else
-    python experiments/figures.py "$name" --scale "$scale" --out "$dir" --no-progress
+    "${launch[@]}" python experiments/figures.py "$name" --scale "$scale" --out "$dir" --no-progress "${ppo[@]}"
   fi
 done
+if [[ ${#ppo[@]} -gt 0 && ! -f "$out/ppo-cartpole/SHA256SUMS" ]]; then
+  echo "== PPO on cartpole (one GPU)"
+  if [[ -d "$out/ppo-cartpole" ]]; then
+    CUDA_VISIBLE_DEVICES=0 python experiments/run.py --resume "$out/ppo-cartpole" --no-progress
+  else
+    CUDA_VISIBLE_DEVICES=0 python experiments/run.py --env cartpole --methods ppo \
+      --out "$out/ppo-cartpole" --no-progress
+  fi
+fi
 echo "figures under $out/"

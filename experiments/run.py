@@ -20,7 +20,7 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, report, runner, store  # noqa: E402  (light: no JAX yet)
+from harness import cli, cluster, report, runner, store  # noqa: E402  (light: no JAX yet)
 
 LABELS = runner.LABELS
 METHODS = cli.METHODS
@@ -30,12 +30,16 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = cli.parse_args(argv)
+        cluster_cfg = cluster.check(args, bool(args.resume))
     except cli.UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2
+    if cluster_cfg is not None and not cluster.is_child():
+        return cluster.supervise("run.py", os.path.abspath(__file__), argv,
+                                 args.out or args.resume)
 
     # Heavy imports only after the cheap checks, so bad input answers at once.
-    runner.start_jax(args.devices)
+    runner.start_jax(args.devices, cluster_cfg)
     session, created = None, None
     try:
         if args.resume:
@@ -59,7 +63,7 @@ def main(argv=None) -> int:
         return 2
 
     runner.install_signal_handlers(session)
-    if session.args.tensorboard:
+    if session.args.tensorboard and cluster.is_main():
         from tensorboardX import SummaryWriter
         session.writer = SummaryWriter(os.path.join(session.out, "tensorboard"))
     try:
@@ -70,15 +74,16 @@ def main(argv=None) -> int:
         return e.code
     except Exception as e:  # an XLA error, out of memory, a full disk: one line, not a flood
         print(f"run.py: {runner.failure_line(session, e)}", file=sys.stderr)
-        if created:
+        if created and cluster.is_main():
             store.remove_if_unused(session.out)
         runner.exit_now(1)
     finally:
         if session.writer is not None:
             session.writer.close()
-    report.print_table(results, session.out)
+    if cluster.is_main():
+        report.print_table(results, session.out)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cluster.leave(main()))

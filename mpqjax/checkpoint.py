@@ -51,11 +51,17 @@ def tree_digest(folder: str, exclude: tuple[str, ...] = (DIGEST,)) -> str:
 
 def save(directory: str, step: int, state: Any, metadata: dict, keep: int = 2) -> None:
     """Saves ``state`` (array pytree) and ``metadata`` (JSON-able) as checkpoint ``step``,
-    keeping the newest ``keep``; the digest is written last."""
+    keeping the newest ``keep``; the digest is written last.
+
+    Across processes (``jax.distributed``) every process calls it: orbax writes each process's
+    shards of the global arrays, and process 0 the metadata and, once orbax has finalised the
+    checkpoint, the digest over every process's files (a shared filesystem)."""
     with _manager(directory, keep) as mngr:
         mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
                                                 meta=ocp.args.JsonSave(metadata)))
         mngr.wait_until_finished()
+    if jax.process_index() != 0:  # several processes: each wrote its shards; one digests
+        return
     folder = step_dir(directory, step)
     tmp = os.path.join(folder, DIGEST + ".tmp")
     with open(tmp, "w") as f:

@@ -101,6 +101,8 @@ def add_session_arguments(p: argparse.ArgumentParser, what: str = "run") -> None
                         "[default: all cores or GPUs, at most one per 8 particles]; PPO always "
                         "runs on one device (Brax would re-split its batch)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+    from harness import cluster
+    cluster.add_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-RESUME_FLAGS = ("--resume", "--no-progress", "--devices")
+RESUME_FLAGS = ("--resume", "--no-progress", "--devices", "--coordinator", "--num-processes",
+                "--process-id")
 
 
 def check_session(args, argv) -> None:
@@ -351,6 +354,23 @@ def planner_devices(args, available):
     if args.devices is not None:
         return args.devices
     return max(1, min(available, args.particles // 8))
+
+
+def trajectory_mesh(jax, args, particle_mesh):
+    """Several processes: the mesh whose rows split the trajectories (each row a group of one
+    process's devices, as many as split the particles: one for --physics c); else None."""
+    from harness import cluster
+    if cluster.count() == 1:
+        return None
+    from mpqjax import sharding
+    if "ppo" in args.methods:
+        raise UsageError(cluster.PPO_ONE_PROCESS)
+    per_group = 1 if particle_mesh is None else particle_mesh.size
+    devices = jax.devices()
+    if getattr(args, "physics", "mjx") == "c":  # C MuJoCo's pool already uses a host's cores
+        devices = [d for d in devices if d.id == min(e.id for e in devices
+                                                     if e.process_index == d.process_index)]
+    return sharding.trajectory_mesh(per_group, devices)
 
 
 def planner_mesh(jax, args):

@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Any, Callable, Optional
 
-from harness import store
+from harness import cluster, store
 
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
@@ -78,6 +78,7 @@ class Session:
     out: str
     prog: dict
     mesh: Any = None
+    traj_mesh: Any = None  # several processes: (trajectories, particles) mesh; else None
     resume_step: Optional[int] = None
     prog_name: str = "run.py"
     resume_root: Optional[str] = None  # the folder --resume is given (a figure's, for its runs)
@@ -90,18 +91,42 @@ class Session:
     seeds: list = dataclasses.field(default_factory=list)
     starts: Any = None
     keys: Any = None
+    inputs: dict = dataclasses.field(default_factory=dict)  # the block program's device inputs
     clock: tuple = (0.0, 0.0)
 
     @property
     def ckpt_dir(self):
         return os.path.join(self.out, "checkpoints")
 
-    def split(self, fn):
-        """Everything runs replicated on the mesh's devices, which split only the particles."""
+    def split(self, fn, batched=None):
+        """One process: everything runs replicated on the mesh's devices, which split only the
+        particles. Several: the arguments marked in ``batched`` (leading axis: trajectories)
+        are split over the trajectory rows of every process, the rest replicated."""
+        from mpqjax import sharding
+        if self.traj_mesh is not None:
+            return sharding.split_trajectories(fn, self.traj_mesh, batched)
         if self.mesh is None:
             return fn
-        from mpqjax import sharding
         return sharding.replicated(fn, self.mesh)
+
+    def put(self, tree, batched: bool):
+        """Program inputs: as they are in one process; across processes global arrays, the
+        batched ones padded to a multiple of the trajectory rows."""
+        if self.traj_mesh is None:
+            return tree
+        from mpqjax import sharding
+        if batched:
+            tree = sharding.pad(tree, self.traj_mesh.shape[sharding.TRAJ])
+        return sharding.to_global(tree, self.traj_mesh, batched)
+
+    def get(self, tree, n: int):
+        """Program outputs (leading axis: trajectories) as NumPy, their first ``n`` rows (the
+        rest is padding), on every process."""
+        import jax
+        from mpqjax import sharding
+        if self.traj_mesh is None:
+            return jax.device_get(tree)
+        return jax.tree.map(lambda x: x[:n], sharding.gather(tree))
 
     def wall_time(self):
         start, before = self.clock
@@ -146,7 +171,8 @@ def setup(session: Session) -> None:
     s, args, env = session, session.args, session.env
     plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
                                action_dim=env.action_dim, iterations=args.iterations,
-                               particle_axis=sharding.AXIS if s.mesh is not None else None)
+                               particle_axis=(sharding.AXIS if s.mesh is not None
+                                              or s.traj_mesh is not None else None))
     s.cfg = train.TrainConfig(
         mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
         updates_per_step=args.updates_per_step, total_steps=args.steps,
@@ -181,17 +207,22 @@ def install_signal_handlers(session: Session):
 
 
 def resume_hint(session: Session) -> str:
-    return f"python experiments/{session.prog_name} --resume {session.resume_root or session.out}"
+    hint = f"python experiments/{session.prog_name} --resume {session.resume_root or session.out}"
+    if cluster.count() > 1:
+        hint += (f" (on each of the {cluster.count()} processes, with its --coordinator, "
+                 "--num-processes and --process-id)")
+    return hint
 
 
 def save_progress(session: Session, mpq_state=None):
     """Checkpoint everything done so far; then stop if a signal asked for it."""
-    import jax.numpy as jnp
+    import numpy as np
     from mpqjax import checkpoint
     prog = session.prog
     prog["ckpt"] += 1
     prog["timing"]["wall_s"] = session.wall_time()
-    state = {"mpq": mpq_state} if mpq_state is not None else {"none": jnp.zeros(())}
+    # NumPy, not a device array: across processes orbax saves only global jax.Arrays
+    state = {"mpq": mpq_state} if mpq_state is not None else {"none": np.zeros((), np.float32)}
     try:
         checkpoint.save(session.ckpt_dir, prog["ckpt"], state,
                         {"prog": prog, "has_mpq_state": mpq_state is not None})
@@ -201,8 +232,10 @@ def save_progress(session: Session, mpq_state=None):
                  if last is not None else "no checkpoint was kept")
         raise Stop(f"writing checkpoint {prog['ckpt']} failed ({e.strerror or e}); {where}", 1)
     session.resume_step = prog["ckpt"]
-    if session.stop is not None:
+    if cluster.any_true(session.stop is not None):  # every process stops at the same block
         import signal
+        if session.stop is None:
+            session.stop = signal.SIGTERM  # another process of the run was asked to stop
         raise Stop(f"interrupted ({signal.Signals(session.stop).name}); checkpoint saved. Resume "
                    f"with: {resume_hint(session)}", 128 + int(session.stop))
 
@@ -262,19 +295,22 @@ def run_mppi(session: Session, baselines):
     s, args, prog = session, session.args, session.prog
     base = train.make_train(s.env, dataclasses.replace(s.cfg, use_q=False))
     hp = hparams(args, s.env, s.grid[0])
-    biases = jnp.asarray([b for _, b in baselines], jnp.float32)
+    M, S = len(baselines), len(s.seeds)
+    # one row per (baseline, seed): row i = (baseline i // S, seed i % S)
+    biases = jnp.repeat(jnp.asarray([b for _, b in baselines], jnp.float32), S)
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
     ones = jnp.ones((), jnp.float32)
-    fn = jax.vmap(jax.vmap(lambda k, h: base.evaluate(k, None, ones, h, s.starts), (0, None)),
-                  (None, 0))
-    seed_keys = s.keys[:len(s.seeds)]
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys)
+    fn = jax.vmap(lambda k, h, starts: base.evaluate(k, None, ones, h, starts), (0, 0, None))
+    seed_keys = s.keys[:S]
+    eval_keys = jnp.tile(jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys), (M, 1))
+    inputs = (s.put(eval_keys, True), s.put(hp_b, True), s.put(s.starts, False))
     t0 = time.perf_counter()
-    compiled = jax.jit(s.split(fn)).lower(eval_keys, hp_b).compile()
+    compiled = jax.jit(s.split(fn, (True, True, False))).lower(*inputs).compile()
     prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = jax.device_get(jax.block_until_ready(compiled(eval_keys, hp_b)))  # [M, S, E]
-    prog["timing"]["mppi_run_s"] = time.perf_counter() - t0
+    result = s.get(jax.block_until_ready(compiled(*inputs)), M * S)
+    result = jax.tree.map(lambda x: np.asarray(x).reshape(M, S, *np.shape(x)[1:]), result)
+    prog["timing"]["mppi_run_s"] = time.perf_counter() - t0  # [M, S, E]
     s.units(model_steps_validation(args, len(baselines) * len(s.seeds)))
     rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
     has_success = s.env.success_steps is not None
@@ -322,12 +358,14 @@ def compile_mpq(session: Session):
 
     s = session
     trainer = train.make_train(s.env, s.cfg)
-    init_fn = jax.jit(s.split(jax.vmap(trainer.init)))
+    init_fn = jax.jit(s.split(jax.vmap(trainer.init), (True, True)))
     # One program for every block; do_train=False gives the validation at env step 0.
-    block_fn = jax.jit(s.split(jax.vmap(trainer.train_block, (0, 0, None, None))),
-                       donate_argnums=0)
-    state = init_fn(s.keys, s.hp)
-    block_c = block_fn.lower(state, s.hp, s.starts, jnp.bool_(True)).compile()
+    block_fn = jax.jit(s.split(jax.vmap(trainer.train_block, (0, 0, None, None)),
+                               (True, True, False, False)), donate_argnums=0)
+    s.inputs = {"hp": s.put(s.hp, True), "starts": s.put(s.starts, False),
+                True: s.put(jnp.bool_(True), False), False: s.put(jnp.bool_(False), False)}
+    state = init_fn(s.put(s.keys, True), s.inputs["hp"])
+    block_c = block_fn.lower(state, s.inputs["hp"], s.inputs["starts"], s.inputs[True]).compile()
     return state, block_c
 
 
@@ -382,8 +420,9 @@ def _mpq_blocks(session, block_c, state, bar, t0):
     history, S = prog["mpq_history"], len(s.seeds)
     n_traj = S * len(s.grid)
     while not history or history[-1]["step"] < args.steps:
-        state, metrics = block_c(state, s.hp, s.starts, jnp.bool_(bool(history)))
-        metrics = jax.device_get(metrics)
+        state, metrics = block_c(state, s.inputs["hp"], s.inputs["starts"],
+                                 s.inputs[bool(history)])
+        metrics = s.get(metrics, n_traj)
         s.units(model_steps_mpq_block(args, n_traj) if history
                 else model_steps_validation(args, n_traj))
         step = int(np.max(metrics.step))
@@ -527,10 +566,11 @@ def ppo_rows(prog):
 
 
 # ------------------------------------------------------------------------- one run, start to end
-def start_jax(devices: Optional[int]):
-    """JAX with the persistent compilation cache; on a CPU every core becomes a device (before
-    anything starts JAX's backends)."""
+def start_jax(devices: Optional[int], cluster_cfg: Optional[dict] = None):
+    """JAX with the persistent compilation cache; on a CPU every core becomes a device; joined
+    to the run's other processes if there are (before anything starts JAX's backends)."""
     import jax
+    cluster.initialize(cluster_cfg)
     cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -547,12 +587,26 @@ def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py"
     from harness import cli
     env = envs.make(args.env, physics=args.physics)
     mesh = cli.planner_mesh(jax, args)  # before creating out: a bad --devices writes nothing
+    traj_mesh = cli.trajectory_mesh(jax, args, mesh)
+    rows = 1 if traj_mesh is None else int(traj_mesh.shape["trajectories"])
     if prog is None:
-        store.prepare_out(out)
+        args.processes, args.trajectory_rows = cluster.count(), rows
+        cluster.barrier("out-checked")  # every process has checked --out before it exists
+        if cluster.is_main():
+            store.prepare_out(out)
+        cluster.barrier("out-made")
         prog = new_progress(dict_args(args, out), grid, env.success_steps is not None)
+    else:
+        was = (getattr(args, "processes", 1), getattr(args, "trajectory_rows", 1))
+        if was != (cluster.count(), rows):
+            raise cli.UsageError(
+                f"--resume {resume_root or out}: the run was started by {was[0]} process(es) "
+                f"splitting its trajectories {was[1]} way(s); resume it the same way (now "
+                f"{cluster.count()} process(es), {rows} way(s)): its checkpoints hold that split")
     s = Session(env=env, args=args, grid=grid, out=out, prog=prog, mesh=mesh,
-                resume_step=resume_step, prog_name=prog_name, show_bars=show_bars,
-                on_units=on_units, resume_root=resume_root)
+                traj_mesh=traj_mesh, resume_step=resume_step, prog_name=prog_name,
+                show_bars=show_bars and cluster.is_main(), on_units=on_units,
+                resume_root=resume_root)
     setup(s)
     return s
 
@@ -570,13 +624,19 @@ def finish(session: Session, plot: bool = True):
     from harness import report
     results, rows = report.build_results(session, jax)
     plot_fn = (lambda path: report.plot(results, rows, path, session.args)) if plot else None
-    report.write_results(session.out, results, rows, plot_fn)
+    if cluster.is_main():
+        report.write_results(session.out, results, rows, plot_fn)
+    cluster.barrier("results-written")  # the others may read them next (figures)
     return results, rows
 
 
 def failure_line(session: Optional[Session], error: BaseException) -> str:
-    """One line for anything unexpected: what failed and where the last good checkpoint is."""
+    """One line for anything unexpected: what failed and where the last good checkpoint is
+    (MPQJAX_TRACEBACK=1 also prints the traceback, for developers)."""
     from mpqjax import checkpoint
+    if os.environ.get("MPQJAX_TRACEBACK") == "1":
+        import traceback
+        traceback.print_exception(error)
     text = str(error).strip().splitlines()
     first = text[0] if text else ""
     if len(first) > 300:
@@ -584,6 +644,8 @@ def failure_line(session: Optional[Session], error: BaseException) -> str:
     what = f"{type(error).__name__}: {first}" if first else type(error).__name__
     if isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in first:
         what = f"out of memory ({what})"
+    if cluster.peer_gone(error):
+        what = f"another process of this run stopped or died ({what})"
     if session is None:
         return f"failed: {what}"
     last = checkpoint.newest_valid(session.ckpt_dir)[0] if os.path.isdir(session.ckpt_dir) else None

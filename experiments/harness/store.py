@@ -121,8 +121,9 @@ def newest_good_checkpoint(out: str, prog_name: str = "run.py") -> int:
             raise UsageError(f"--resume {out}: no checkpoint passes its digest ({detail}); "
                              "nothing to resume from")
         raise UsageError(f"--resume {out}: no checkpoint found in {ckpt_dir}")
+    from harness import cluster
     damaged = os.path.join(out, "damaged-checkpoints")
-    for s, reason in failed:
+    for s, reason in failed if cluster.is_main() else ():
         os.makedirs(damaged, exist_ok=True)
         dest = os.path.join(damaged, str(s))
         if os.path.exists(dest):
@@ -130,6 +131,7 @@ def newest_good_checkpoint(out: str, prog_name: str = "run.py") -> int:
         shutil.move(checkpoint.step_dir(ckpt_dir, s), dest)
         say(f"{prog_name}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; "
             f"resuming from checkpoint {step}")
+    cluster.barrier("damaged-moved")
     return step
 
 
