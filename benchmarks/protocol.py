@@ -40,7 +40,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 3, 8], help="seed batch sizes S")
-    p.add_argument("--env", default="cartpole", help="task (cartpole, peg, peg-mass, pen)")
+    p.add_argument("--env", default="cartpole",
+                   help="task (cartpole, peg, peg-mass, pen, or playground:NAME)")
     p.add_argument("--physics", nargs="+", default=["mjx", "c"], choices=["mjx", "c"],
                    help="physics backends to time")
     p.add_argument("--particles", type=int, nargs="+", default=None,
@@ -57,9 +58,8 @@ def main(argv=None):
     p.add_argument("--out", default="benchmarks/results/protocol.json", help="JSON output")
     args = p.parse_args(argv)
     import mpqjax.envs as envs
-    if args.env not in envs.names():
-        print(f"protocol.py: error: unknown env {args.env!r}; valid: {', '.join(envs.names())}",
-              file=sys.stderr)
+    if not envs.known(args.env):
+        print(f"protocol.py: error: {envs.unknown_message(args.env)}", file=sys.stderr)
         return 2
     sizes = (args.seeds + (args.particles or []) + (args.horizon or [])
              + [args.scan_steps, args.repeats])
@@ -80,7 +80,7 @@ def main(argv=None):
     if "mjx" in args.physics:
         for name, (axis, wrap) in splits.items():
             variants[name] = (envs.make(args.env), axis, wrap)
-    if "c" in args.physics:
+    if "c" in args.physics and "c" in envs.make(args.env).physics_backends:
         variants["c"] = (envs.make(args.env, physics="c"), None, lambda f: f)
     env = envs.make(args.env)
     hp = train.make_hparams(lambda_0=d.lambda_0, lambda_final=d.lambda_final,

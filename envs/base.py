@@ -107,6 +107,8 @@ class Env(abc.ABC):
     c_fields: tuple[str, ...] = ()  # mjx.Model fields make_models may change (sent to C)
     _c: Any = None  # the mpqjax.c_physics.CPhysics of physics="c"
     cpu_physics: str = "c"  # the faster backend on a CPU (benchmarks/protocol.py): the CLI's default
+    physics_backends: tuple[str, ...] = PHYSICS  # the backends this task can run on
+    cost_scale: float = 1e-6  # a typical |cost| per step: the floor of the divergence bound
 
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)

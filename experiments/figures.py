@@ -55,6 +55,11 @@ def build_parser():
                    help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread pool) "
                         "[default: the task's: on a CPU mjx for cartpole, c for peg and pen; "
                         "mjx on a GPU]; written into figure.json and results.json")
+    p.add_argument("--env", default=None,
+                   help="run the panel on another task with the panel's settings, e.g. "
+                        "playground:CartpoleSwingup (a MuJoCo Playground env; pip install "
+                        "\".[playground]\"); written into every output and the plot's title, as "
+                        "not the paper's protocol [default: the panel's task]")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a size of every program, for smoke tests and what-ifs: "
                         + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
@@ -95,6 +100,10 @@ def parse_args(argv):
         raise cli.UsageError("name a panel (figures.py --list shows them)")
     if args.name not in panels.PANELS:
         raise cli.UsageError(f"unknown panel {args.name!r}; valid: {', '.join(panels.PANELS)}")
+    if args.env is not None:
+        import mpqjax.envs as envs
+        if not envs.known(args.env):
+            raise cli.UsageError(envs.unknown_message(args.env))
     if not 0.0 < args.scale <= 1.0:
         raise cli.UsageError(f"--scale must be in (0, 1], got {args.scale}")
     if args.seeds < 1:
@@ -137,7 +146,8 @@ def program_args(panel, program, spec, devices, no_progress):
     """run.py's namespace for one program of the panel, scaled and fully checked."""
     import mpqjax.envs as envs
     # figures from before --physics ran on MJX
-    args = cli.settings_namespace(**program.settings, methods=list(program.methods),
+    settings = dict(program.settings, **({"env": spec["env"]} if spec.get("env") else {}))
+    args = cli.settings_namespace(**settings, methods=list(program.methods),
                                   seeds=spec["seeds"], devices=devices, no_progress=no_progress,
                                   physics=spec.get("physics", "mjx"))  # None: the task's
     env = envs.make(args.env)
@@ -260,7 +270,8 @@ def main(argv=None) -> int:
             panel = panels.PANELS[args.name]
             spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
                     "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
-                    "physics": args.physics}  # None: each task's default
+                    "physics": args.physics,  # None: each task's default
+                    "env": args.env}  # None: the panel's own task
             check_processes(panel, spec)
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)

@@ -49,6 +49,20 @@ def tree_digest(folder: str, exclude: tuple[str, ...] = (DIGEST,)) -> str:
     return h.hexdigest()
 
 
+def _drop_empty(tree: Any) -> Any:
+    """``tree`` with zero-size arrays as None (orbax refuses to save them; e.g. a full
+    ``mjx.Data`` has ``act`` [0]); a tree without any is unchanged, so is its checkpoint."""
+    return jax.tree.map(lambda x: None if getattr(x, "size", 1) == 0 else x, tree)
+
+
+def _refill_empty(restored: Any, template: Any) -> Any:
+    """The zero-size leaves ``_drop_empty`` left out, back from the template (they hold no data)."""
+    is_none = lambda x: x is None  # the tree's own None nodes (e.g. in optax states) line up too
+    leaves, treedef = jax.tree.flatten(template, is_leaf=is_none)
+    got = jax.tree.leaves(restored, is_leaf=is_none)
+    return jax.tree.unflatten(treedef, [t if r is None else r for t, r in zip(leaves, got)])
+
+
 def save(directory: str, step: int, state: Any, metadata: dict, keep: int = 2) -> None:
     """Saves ``state`` (array pytree) and ``metadata`` (JSON-able) as checkpoint ``step``,
     keeping the newest ``keep``; the digest is written last.
@@ -57,7 +71,7 @@ def save(directory: str, step: int, state: Any, metadata: dict, keep: int = 2) -
     shards of the global arrays, and process 0 the metadata and, once orbax has finalised the
     checkpoint, the digest over every process's files (a shared filesystem)."""
     with _manager(directory, keep) as mngr:
-        mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+        mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_drop_empty(state)),
                                                 meta=ocp.args.JsonSave(metadata)))
         mngr.wait_until_finished()
     if jax.process_index() != 0:  # several processes: each wrote its shards; one digests
@@ -126,9 +140,9 @@ def restore_metadata(directory: str, step: Optional[int] = None) -> dict:
 
 def restore(directory: str, template: Any, step: Optional[int] = None) -> tuple[Any, dict]:
     """(state shaped like ``template``, metadata) of checkpoint ``step`` (default: the newest)."""
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _drop_empty(template))
     with _manager(directory) as mngr:
         step = mngr.latest_step() if step is None else step
         out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                          meta=ocp.args.JsonRestore()))
-    return out["state"], out["meta"]
+    return _refill_empty(out["state"], template), out["meta"]

@@ -176,7 +176,7 @@ class StepMetrics(NamedTuple):
     loss: Q regression loss; lambda_: lambda used; value: planner's V(s_t); ess: weights'
     effective sample size; cost: c(s_t, a_t) in the true world; target_abs: max |y| of the
     minibatch; invalid: particles with a non-finite score; all_invalid: 1 if none was finite
-    (the mean was kept and no target stored).
+    (the mean was kept and no target stored). In a block's max, ``cost`` is max |c|.
     """
 
     loss: jax.Array
@@ -200,11 +200,14 @@ class BlockMetrics(NamedTuple):
     step: jax.Array  # [] env steps taken when validating
 
 
-def diverged(metrics: BlockMetrics, discount: float, factor: float = 10.0) -> Optional[str]:
+def diverged(metrics: BlockMetrics, discount: float, factor: float = 10.0,
+             cost_floor: float = 1e-6) -> Optional[str]:
     """Host-side check of a block (one seed, or a batch of seeds): why Qhat diverged, or None.
 
     Divergence is a non-finite loss, target or validation reward, or a target beyond ``factor``
-    times the largest discounted return the costs seen could produce, max c / (1 - gamma).
+    times the largest discounted return the costs seen could produce, max |c| / (1 - gamma),
+    with |c| at least ``cost_floor`` (a task's cost scale, ``Env.cost_scale``: where the first
+    costs are near 0, the Q-network's initial outputs alone would pass a bound from them).
     """
     import numpy as np
 
@@ -218,9 +221,9 @@ def diverged(metrics: BlockMetrics, discount: float, factor: float = 10.0) -> Op
         return "a Q target is not finite"
     if not np.all(np.isfinite(reward)):
         return "a validation reward is not finite"
-    bound = factor * np.maximum(np.abs(cost), 1e-6) / max(1.0 - float(discount), 1e-6)
+    bound = factor * np.maximum(np.abs(cost), cost_floor) / max(1.0 - float(discount), 1e-6)
     if np.any(target > bound):
-        return (f"|Q target| reached {float(np.max(target)):.3g}, beyond {factor:g} x max cost / "
+        return (f"|Q target| reached {float(np.max(target)):.3g}, beyond {factor:g} x max |cost| / "
                 f"(1 - gamma) = {float(np.min(bound)):.3g}")
     return None
 
@@ -384,8 +387,11 @@ class Trainer:
         def run(s):
             s, metrics = jax.lax.scan(lambda c, _: self.train_step(c, hparams), s, None,
                                       length=self.config.eval_every)
+            # train_max.cost is max |c| (the divergence bound's scale; a task's costs may be
+            # negative, e.g. -reward of a Playground env)
             return s, (jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics),
-                       jax.tree.map(lambda m: jnp.max(m, axis=0), metrics))
+                       jax.tree.map(lambda m: jnp.max(m, axis=0),
+                                    metrics._replace(cost=jnp.abs(metrics.cost))))
 
         def skip(s):
             zeros = StepMetrics(*(jnp.zeros((), jnp.float32) for _ in StepMetrics._fields))

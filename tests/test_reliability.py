@@ -176,6 +176,10 @@ def test_divergence_detection():
     # bound: 10 x max cost / (1 - gamma) = 10 x 1 / 0.01 = 1000
     assert train.diverged(_block(target=999.0), 0.99) is None
     assert "beyond" in train.diverged(_block(target=1001.0), 0.99)
+    # costs near 0 (a task rewarding in [0, 1], cost = -reward): the task's cost scale is the floor
+    assert "beyond" in train.diverged(_block(target=0.3, cost=1e-5), 0.99)
+    assert train.diverged(_block(target=0.3, cost=1e-5), 0.99, cost_floor=1.0) is None
+    assert "beyond" in train.diverged(_block(target=1001.0, cost=1e-5), 0.99, cost_floor=1.0)
 
 
 def test_determinism_in_process():

@@ -37,7 +37,10 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The settings of one run (shared by run.py and, as defaults, by every figure)."""
     p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion, noisy target sensor), "
-                        "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation)")
+                        "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation), "
+                        "or playground:NAME for any MuJoCo Playground env, e.g. "
+                        "playground:CartpoleSwingup (needs pip install \".[playground]\"; MJX "
+                        "physics; the planner's body masses and inertias x (1 + b))")
     p.add_argument("--physics", choices=("mjx", "c"), default=None,
                    help="physics of the true world and of every planner: mjx (MJX-JAX, the one "
                         "for GPUs) or c (C MuJoCo on the CPU's cores, one host call per planned "
@@ -149,8 +152,8 @@ def parse_args(argv):
 def check_env_and_methods(args) -> None:
     import mpqjax.envs as envs  # light: does not build any model
 
-    if args.env not in envs.names():
-        raise UsageError(f"unknown env {args.env!r}; valid names: {', '.join(envs.names())}")
+    if not envs.known(args.env):
+        raise UsageError(envs.unknown_message(args.env))
     methods = args.methods if isinstance(args.methods, list) else args.methods.split(",")
     methods = [m.strip() for m in methods if m.strip()]
     bad = [m for m in methods if m not in METHODS]
@@ -189,6 +192,9 @@ def resolve(args, env, grid=None) -> None:
     d = env.defaults
     pick = lambda v, default: default if v is None else v
     args.physics = pick(getattr(args, "physics", None), default_physics(env))
+    if args.physics not in env.physics_backends:
+        raise UsageError(f"--physics {args.physics}: {env.name} runs on "
+                         f"{' or '.join(env.physics_backends)} only")
     args.steps = pick(args.steps, d.total_steps)
     args.eval_every = pick(args.eval_every, d.eval_every)
     args.eval_episodes = pick(args.eval_episodes, d.eval_episodes)

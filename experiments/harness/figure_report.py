@@ -34,8 +34,11 @@ def load_run(folder):
 
 def scale_note(spec, steps_full, steps):
     sets = spec.get("set") or {}
-    if spec["scale"] >= 1.0 and not sets:
+    env = spec.get("env")
+    if spec["scale"] >= 1.0 and not sets and not env:
         return "the paper's protocol"
+    if env:
+        sets = dict({"env": env}, **sets)
     note = (f"REDUCED SCALE x{spec['scale']:g}: {steps:,} of the paper's {steps_full:,} training "
             "steps" if spec["scale"] < 1.0 else "")
     if sets:
@@ -75,7 +78,8 @@ def write(panel, spec, plan, finished, out):
     """figure.png, results.json, curves.csv and SHA256SUMS of a finished figure; its results."""
     first_args = plan[0][1]
     import mpqjax.envs as envs
-    steps_full = envs.make(panel.env).defaults.total_steps
+    env_name = spec.get("env") or panel.env
+    steps_full = envs.make(env_name).defaults.total_steps
     timing = {"compile_s": 0.0, "run_s": 0.0, "wall_s": 0.0}
     for name, (res, _) in finished.items():
         t = res["timing"]
@@ -85,7 +89,7 @@ def write(panel, spec, plan, finished, out):
         timing["wall_s"] += t.get("wall_s", 0.0)
     results = {
         "figure": panel.name, "paper": panel.paper, "observation": panel.observation,
-        "claim": panel.claim, "env": panel.env, "scale": spec["scale"],
+        "claim": panel.claim, "env": env_name, "scale": spec["scale"],
         "protocol": scale_note(spec, steps_full, first_args.steps),
         "steps": first_args.steps, "seeds": spec["seeds"], "ppo": spec["ppo"],
         "physics": getattr(first_args, "physics", "mjx"),
@@ -133,7 +137,7 @@ def draw(panel, results, plan, finished, path):
 
 def _title(panel, results):
     import textwrap
-    return (f"{panel.paper} ({panel.name}), {panel.env}: {results['seeds']} seeds, mean ± s.e., "
+    return (f"{panel.paper} ({panel.name}), {results.get('env', panel.env)}: {results['seeds']} seeds, mean ± s.e., "
             f"{results.get('physics', 'mjx')} physics\n"
             + "\n".join(textwrap.wrap(results["protocol"], 110)))
 

@@ -456,7 +456,7 @@ def _check_divergence(session, metrics, step, last):
         if key in s.prog["diverged"]:
             continue
         part = jax.tree.map(lambda x: x[g * S:(g + 1) * S], metrics)
-        reason = train.diverged(part, s.args.discount)
+        reason = train.diverged(part, s.args.discount, cost_floor=s.env.cost_scale)
         if not reason:
             continue
         if len(s.grid) == 1:

@@ -1,0 +1,126 @@
+"""MuJoCo Playground envs as mpqjax tasks (envs/playground.py): the adapter against the Playground
+env itself, the bias against mujoco.mj_step on a host-modified MjModel, a tiny CLI run. Skipped
+(with the reason) where the optional extra is not installed."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mpqjax.envs as envs
+from mpqjax.envs import playground
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NAME = "playground:CartpoleSwingup"
+needs_extra = pytest.mark.skipif(not playground.available(),
+                                 reason="the optional extra is not installed "
+                                        "(pip install \".[playground]\")")
+
+
+def test_without_the_extra_the_name_says_how_to_get_it(monkeypatch):
+    monkeypatch.setattr(playground, "available", lambda: False)
+    assert not envs.known(NAME)
+    assert "pip install" in envs.unknown_message(NAME)
+    with pytest.raises(KeyError, match="optional extra"):
+        envs.make("playground:NoSuchEnvAnywhere")
+
+
+@pytest.fixture(scope="module")
+def task():
+    if not playground.available():
+        pytest.skip("the optional extra is not installed (pip install \".[playground]\")")
+    return envs.make(NAME)
+
+
+@needs_extra
+def test_adapter_equals_the_playground_env_under_jit_and_vmap(task):
+    pg = task.playground_env
+    model = task.nominal_model()
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    actions = jax.random.uniform(jax.random.PRNGKey(4), (3, 200, 1), minval=-1, maxval=1)
+
+    def ours(k, acts):
+        def body(s, a):
+            s, c = task.step(model, s, a)
+            return s, (s.data.qpos, s.data.qvel, -c)
+        return jax.lax.scan(body, task.reset(k, model), acts)[1]
+
+    def theirs(k, acts):
+        def body(s, a):
+            s = pg.step(s, a)
+            return s, (s.data.qpos, s.data.qvel, s.reward)
+        return jax.lax.scan(body, pg.reset(k), acts)[1]
+
+    a = jax.jit(jax.vmap(ours))(keys, actions)
+    b = jax.jit(jax.vmap(theirs))(keys, actions)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    assert float(jnp.abs(a[2]).sum()) > 0  # real rewards, not zeros
+    assert task.obs_dim == pg.observation_size and task.episode_length == 1000
+    np.testing.assert_array_equal(task.action_low, [-1.0])
+
+
+@needs_extra
+def test_bias_scales_the_fields_and_reaches_the_physics(task):
+    import mujoco
+    nominal = task.nominal_model()
+    true, biased = task.make_models(nominal, 0.8)
+    for f in playground.BIASED_FIELDS:
+        np.testing.assert_allclose(np.asarray(getattr(biased, f)),
+                                   1.8 * np.asarray(getattr(nominal, f)), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(biased.geom_size), np.asarray(nominal.geom_size))
+    s0 = task.reset(jax.random.PRNGKey(0), true)
+    a = jnp.asarray([0.9])
+    step = jax.jit(task.step)
+    (s_t, _), (s_b, _) = step(true, s0, a), step(biased, s0, a)
+
+    def c_step(scale):
+        m = task.mj_model.__copy__()
+        m.body_mass[:] *= scale
+        m.body_inertia[:] *= scale
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = np.asarray(s0.data.qpos), np.asarray(s0.data.qvel), 0.9
+        for _ in range(task.substeps):
+            mujoco.mj_step(m, d)
+        return d.qvel.copy()
+
+    v_true, v_biased = c_step(1.0), c_step(1.8)
+    assert np.abs(v_biased - v_true).max() > 1e-3  # the bias matters to the physics
+    np.testing.assert_allclose(np.asarray(s_t.data.qvel), v_true, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(s_b.data.qvel), v_biased, atol=1e-5)
+
+
+@needs_extra
+def test_tiny_cli_run_end_to_end(tmp_path):
+    out = str(tmp_path / "run")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "run.py"),
+                        "--env", NAME, "--methods", "mpq,mppi-true,mppi-biased", "--steps", "8",
+                        "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
+                        "--horizon", "4", "--particles", "8", "--episode-length", "10",
+                        "--batch-size", "4", "--devices", "1", "--no-progress", "--out", out],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.load(open(os.path.join(out, "results.json")))
+    assert res["config"]["env"] == NAME and res["config"]["physics"] == "mjx"
+    for m in ("mpq", "mppi-true", "mppi-biased"):
+        assert np.isfinite(res["methods"][m]["final_mean"])
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "run.py"),
+                          "--env", NAME, "--physics", "c", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert bad.returncode == 2 and "runs on mjx only" in bad.stderr
+    assert not os.path.exists(tmp_path / "bad")
+
+
+def test_unknown_playground_name_is_one_line_exit_2(tmp_path):
+    for script, args in (("run.py", []), ("figures.py", ["decay-h32"])):
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", script), *args,
+                            "--env", "playground:NoSuchEnv", "--out", str(tmp_path / script)],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "NoSuchEnv" in r.stderr
+        assert not os.path.exists(tmp_path / script)
