@@ -57,6 +57,7 @@ class TaskDefaults:
     eval_episodes: int
     ppo_steps: int
     ppo_eval_every: int
+    ppo_preset: str = "mpqjax"  # a key of mpqjax.ppo.PRESETS
 
 
 PHYSICS = ("mjx", "c")

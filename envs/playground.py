@@ -108,7 +108,9 @@ class PlaygroundTask(Env):
             filter_coeffs=(1.0, 0.0, 0.0), step_size=1.0, discount=0.99,
             buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
             total_steps=100_000, eval_every=5000, eval_episodes=10,
-            ppo_steps=60_000_000, ppo_eval_every=400_000)
+            # Playground's tuned PPO: 983,040 samples per iteration; 62 iterations (60.9M steps,
+            # Playground's 60M rounded to whole iterations, as Brax does), validated every 2
+            ppo_steps=62 * 983_040, ppo_eval_every=2 * 983_040, ppo_preset="playground")
         self._init_physics(physics, self.mj_model)
 
     @property

@@ -14,6 +14,13 @@ end only by a time limit; Brax's ``EpisodeWrapper`` marks that as truncation, wh
 does not treat as termination. Observation normalisation, reward scale, learning rate, entropy
 cost and updates per batch come from a small sweep (see ``PPOConfig``); everything else is Brax's
 default.
+
+Presets (``PRESETS``, ``run.py --ppo-preset``): ``mpqjax`` is the above; ``playground`` is MuJoCo
+Playground 0.2's tuned Brax PPO for its dm_control ``CartpoleSwingup``
+(``mujoco_playground.config.dm_control_suite_params.brax_ppo_config``: 2048 envs, batch 1024 x 32
+minibatches x 30-step unrolls = 983,040 samples per iteration, 16 updates per batch, discount
+0.995, learning rate 1e-3, reward scale 10, Brax's default 4 x 32 policy and 5 x 256 value
+networks, 60M steps); tests/test_playground.py checks it against the installed package.
 """
 
 from __future__ import annotations
@@ -71,6 +78,23 @@ class PPOConfig:
         d["samples_per_iteration"] = self.samples_per_iteration
         d["other_settings"] = "Brax 0.14.2 defaults"
         return d
+
+
+PRESETS = {
+    "mpqjax": PPOConfig(),
+    "playground": PPOConfig(
+        policy_hidden=(32,) * 4, value_hidden=(256,) * 5,  # Brax's make_ppo_networks defaults
+        num_envs=2048, unroll_length=30, batch_size=1024, num_minibatches=32, discount=0.995,
+        normalize_observations=True, reward_scaling=10.0, learning_rate=1e-3,
+        entropy_cost=1e-2, num_updates_per_batch=16),
+}
+
+
+def preset(name: str) -> PPOConfig:
+    """The PPO settings named ``name`` (a key of ``PRESETS``)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown PPO preset {name!r}; known: {', '.join(PRESETS)}")
+    return PRESETS[name]
 
 
 class PPOResult(NamedTuple):

@@ -101,8 +101,10 @@ def test_tiny_cli_run_end_to_end(tmp_path):
     r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "run.py"),
                         "--env", NAME, "--methods", "mpq,mppi-true,mppi-biased", "--steps", "8",
                         "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
-                        "--horizon", "4", "--particles", "8", "--episode-length", "10",
-                        "--batch-size", "4", "--devices", "1", "--no-progress", "--out", out],
+                        # 16 particles: the default splits them over every core (the path
+                        # where Playground's committed reset states once met the mesh)
+                        "--horizon", "4", "--particles", "16", "--episode-length", "10",
+                        "--batch-size", "4", "--no-progress", "--out", out],
                        capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.load(open(os.path.join(out, "results.json")))
@@ -124,3 +126,31 @@ def test_unknown_playground_name_is_one_line_exit_2(tmp_path):
         assert r.returncode == 2, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and "NoSuchEnv" in r.stderr
         assert not os.path.exists(tmp_path / script)
+
+
+@needs_extra
+def test_the_playground_ppo_preset_is_playgrounds_tuned_cartpole_config(task):
+    from brax.training.agents.ppo import networks as ppo_networks
+    from mujoco_playground.config import dm_control_suite_params
+    import inspect
+
+    from mpqjax import ppo
+    theirs = dm_control_suite_params.brax_ppo_config("CartpoleSwingup")
+    ours = ppo.preset(task.defaults.ppo_preset)
+    assert task.defaults.ppo_preset == "playground"
+    for field, key in [("num_envs", "num_envs"), ("batch_size", "batch_size"),
+                       ("num_minibatches", "num_minibatches"), ("unroll_length", "unroll_length"),
+                       ("discount", "discounting"), ("learning_rate", "learning_rate"),
+                       ("entropy_cost", "entropy_cost"), ("reward_scaling", "reward_scaling"),
+                       ("num_updates_per_batch", "num_updates_per_batch"),
+                       ("normalize_observations", "normalize_observations")]:
+        assert getattr(ours, field) == theirs[key], field
+    assert "network_factory" not in theirs  # so Brax's default networks, as ours
+    sig = inspect.signature(ppo_networks.make_ppo_networks).parameters
+    assert ours.policy_hidden == tuple(sig["policy_hidden_layer_sizes"].default)
+    assert ours.value_hidden == tuple(sig["value_hidden_layer_sizes"].default)
+    assert theirs.action_repeat == 1 and theirs.episode_length == task.episode_length
+    # the task's PPO budget is Playground's to within one iteration, validated on a whole grid
+    assert abs(task.defaults.ppo_steps - theirs.num_timesteps) <= ours.samples_per_iteration
+    assert task.defaults.ppo_eval_every % ours.samples_per_iteration == 0
+    assert task.defaults.ppo_steps % task.defaults.ppo_eval_every == 0

@@ -86,8 +86,13 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="PPO env steps per seed (its own budget; a multiple of --ppo-eval-every) "
                         "[task default]")
     p.add_argument("--ppo-eval-every", type=int, default=None,
-                   help="PPO env steps between validations (a multiple of 4000, PPO's samples per "
-                        "iteration) [task default]")
+                   help="PPO env steps between validations (a multiple of the preset's samples "
+                        "per iteration: mpqjax 4000, playground 983040) [task default]")
+    p.add_argument("--ppo-preset", default=None, choices=("mpqjax", "playground"),
+                   help="Brax PPO settings: mpqjax (200 envs, 2x64 policy, our sweep) or "
+                        "playground (MuJoCo Playground's tuned CartpoleSwingup settings: 2048 "
+                        "envs, batch 1024, unroll 30, discount 0.995; mpqjax/ppo.py lists all) "
+                        "[task: playground tasks playground, ours mpqjax]")
 
 
 def add_session_arguments(p: argparse.ArgumentParser, what: str = "run") -> None:
@@ -211,6 +216,7 @@ def resolve(args, env, grid=None) -> None:
     args.buffer_size = pick(args.buffer_size, d.buffer_size)
     args.ppo_steps = pick(args.ppo_steps, d.ppo_steps)
     args.ppo_eval_every = pick(args.ppo_eval_every, d.ppo_eval_every)
+    args.ppo_preset = pick(getattr(args, "ppo_preset", None), d.ppo_preset)
     for name in SIZES:
         value = getattr(args, name)
         if value < 1:
@@ -224,11 +230,12 @@ def resolve(args, env, grid=None) -> None:
     if args.steps % args.eval_every:
         raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")
     if "ppo" in args.methods:
-        from mpqjax.ppo import PPOConfig
-        per_iter = PPOConfig().samples_per_iteration
+        from mpqjax import ppo
+        per_iter = ppo.preset(args.ppo_preset).samples_per_iteration
         if args.ppo_eval_every % per_iter:
             raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must be a multiple of "
-                             f"{per_iter} (PPO's samples per iteration)")
+                             f"{per_iter} (PPO's samples per iteration with --ppo-preset "
+                             f"{args.ppo_preset})")
         if args.ppo_steps % args.ppo_eval_every:
             raise UsageError(f"--ppo-eval-every ({args.ppo_eval_every}) must divide --ppo-steps "
                              f"({args.ppo_steps})")

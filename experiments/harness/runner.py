@@ -110,10 +110,17 @@ class Session:
         return sharding.replicated(fn, self.mesh)
 
     def put(self, tree, batched: bool):
-        """Program inputs: as they are in one process; across processes global arrays, the
-        batched ones padded to a multiple of the trajectory rows."""
+        """Program inputs: in one process as they are (replicated on the particle mesh, if any);
+        across processes global arrays, the batched ones padded to a multiple of the trajectory
+        rows."""
+        import jax
         if self.traj_mesh is None:
-            return tree
+            if self.mesh is None:
+                return tree
+            # replicated on the particle mesh: a task whose states come out of its (committed)
+            # model, like Playground's reset, would otherwise pin them to device 0
+            return jax.device_put(tree, jax.sharding.NamedSharding(
+                self.mesh, jax.sharding.PartitionSpec()))
         from mpqjax import sharding
         if batched:
             tree = sharding.pad(tree, self.traj_mesh.shape[sharding.TRAJ])
@@ -498,7 +505,9 @@ def run_ppo(session: Session):
     from mpqjax import ppo
 
     s, args, prog = session, session.args, session.prog
-    config = ppo.PPOConfig()
+    # runs written before presets existed used the mpqjax settings
+    preset = getattr(args, "ppo_preset", None) or "mpqjax"
+    config = ppo.preset(preset)
     done = prog["ppo_done"]
     bar = s.bar(args.ppo_steps * len(s.seeds), "PPO")
     bar.update(args.ppo_steps * len(done))
@@ -522,7 +531,7 @@ def run_ppo(session: Session):
                             per_seed_asymptotic=asym,
                             asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
                             steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
-                            settings=config.as_dict(),
+                            settings=dict(config.as_dict(), preset=preset),
                             note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
 
 
