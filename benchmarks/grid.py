@@ -40,7 +40,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (median reported)")
     p.add_argument("--devices", type=int, default=None,
                    help="devices to split the particles over [default: all cores]")
-    p.add_argument("--out", default="benchmarks/results/grid.json", help="JSON output")
+    p.add_argument("--out", default="results/benchmarks/grid.json", help="JSON output")
     args = p.parse_args(argv)
     if min(args.grid + [args.seeds, args.particles, args.horizon, args.scan_steps,
                         args.repeats, args.devices or 1]) < 1:

@@ -105,7 +105,7 @@ def main(argv=None):
                    help="also time the MPQ step and the bare rollout with the particles split "
                         "over this many devices (CPU: cores made devices) [default: all cores]; "
                         "1 = one device only")
-    p.add_argument("--out", default="benchmarks/results/planner_step.json", help="JSON output")
+    p.add_argument("--out", default="results/benchmarks/planner_step.json", help="JSON output")
     args = p.parse_args(argv)
     if min(args.seeds + args.particles + args.horizon + [args.repeats, args.devices or 1]) < 1:
         print("planner_step.py: error: sizes must be >= 1", file=sys.stderr)

@@ -55,7 +55,7 @@ def main():
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--steps", type=int, default=400)
     p.add_argument("--eval-every", type=int, default=100)
-    p.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "processes.json"))
+    p.add_argument("--out", default=os.path.join(ROOT, "results", "benchmarks", "processes.json"))
     args = p.parse_args()
     flags = ["--env", "cartpole", "--methods", "mpq", "--physics", args.physics,
              "--seeds", str(args.seeds), "--steps", str(args.steps),

@@ -55,7 +55,7 @@ def main(argv=None):
                    help="also time the particles split over this many devices (CPU: cores "
                         "made devices) [default: all cores]; 1 = one device only")
     p.add_argument("--no-validation", action="store_true", help="skip timing validations")
-    p.add_argument("--out", default="benchmarks/results/protocol.json", help="JSON output")
+    p.add_argument("--out", default="results/benchmarks/protocol.json", help="JSON output")
     args = p.parse_args(argv)
     import mpqjax.envs as envs
     if not envs.known(args.env):

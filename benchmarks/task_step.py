@@ -46,7 +46,7 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=None,
                    help="devices for mjx_split (CPU: cores made devices) [default: all cores]; "
                         "1 = no split variant")
-    p.add_argument("--out", default="benchmarks/results/task_step.json", help="JSON output path")
+    p.add_argument("--out", default="results/benchmarks/task_step.json", help="JSON output path")
     args = p.parse_args(argv)
     bad = [e for e in args.envs if e not in PAPER]
     if bad:
