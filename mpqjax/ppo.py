@@ -90,6 +90,12 @@ PRESETS = {
 }
 
 
+# A preset's own budget (env steps, validation interval), used where a task's default budget is
+# another preset's: ours as for our tasks; Playground's 60M steps rounded to whole iterations (62, as Brax rounds),
+# validated every 2 iterations.
+PRESET_BUDGETS = {"mpqjax": (20_000_000, 40_000), "playground": (62 * 983_040, 2 * 983_040)}
+
+
 def preset(name: str) -> PPOConfig:
     """The PPO settings named ``name`` (a key of ``PRESETS``)."""
     if name not in PRESETS:

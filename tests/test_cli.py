@@ -44,6 +44,8 @@ def test_help_explains_every_flag():
     (["--env", "pen", "--bias", "-1"], "--bias must be > -1 on pen"),
     (["--ppo-eval-every", "5000"], "multiple of 4000"),
     (["--ppo-steps", "10000", "--ppo-eval-every", "4000"], "must divide --ppo-steps"),
+    (["--ppo-preset", "playground", "--ppo-eval-every", "40000"], "multiple of 983040"),
+    (["--ppo-preset", "tuned"], "invalid choice: 'tuned'"),
     (["--no-such-flag"], "unrecognized arguments"),
     (["--steps", "ten"], "invalid int value"),
     (["--devices", "0"], "--devices must be >= 1"),
@@ -64,6 +66,22 @@ def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "o").exists()  # a start that fails leaves no --out behind
+
+
+def test_a_ppo_preset_brings_its_own_budget_unless_given():
+    import mpqjax.envs as envs
+    from mpqjax import ppo
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                    "experiments"))
+    from harness import cli
+    task = envs.make("cartpole")
+    for preset, given, want in [(None, {}, (20_000_000, 40_000)),
+                                ("playground", {}, ppo.PRESET_BUDGETS["playground"]),
+                                ("playground", {"ppo_steps": 2 * 983_040}, (2 * 983_040, 2 * 983_040))]:
+        a = cli.settings_namespace(env="cartpole", methods=["ppo"], ppo_preset=preset, **given)
+        cli.resolve(a, task)
+        assert (a.ppo_steps, a.ppo_eval_every) == want
+        assert a.ppo_steps % ppo.preset(a.ppo_preset).samples_per_iteration == 0
 
 
 def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):

@@ -214,9 +214,13 @@ def resolve(args, env, grid=None) -> None:
     args.bias = pick(args.bias, d.bias)
     args.batch_size = pick(args.batch_size, d.batch_size)
     args.buffer_size = pick(args.buffer_size, d.buffer_size)
-    args.ppo_steps = pick(args.ppo_steps, d.ppo_steps)
-    args.ppo_eval_every = pick(args.ppo_eval_every, d.ppo_eval_every)
     args.ppo_preset = pick(getattr(args, "ppo_preset", None), d.ppo_preset)
+    ppo_steps, ppo_every = d.ppo_steps, d.ppo_eval_every
+    if args.ppo_preset != d.ppo_preset:  # another preset than the task's: its own budget
+        from mpqjax import ppo
+        ppo_steps, ppo_every = ppo.PRESET_BUDGETS.get(args.ppo_preset, (ppo_steps, ppo_every))
+    args.ppo_steps = pick(args.ppo_steps, ppo_steps)
+    args.ppo_eval_every = pick(args.ppo_eval_every, ppo_every)
     for name in SIZES:
         value = getattr(args, name)
         if value < 1:
