@@ -5,7 +5,8 @@
 # 1024, unroll 30, discount 0.995, 60.9M steps), and Playground's own settings on
 # playground:CartpoleSwingup (needs pip install ".[playground]"); 3 seeds each, validated on the
 # same fixed starts as every other method. A run already finished is skipped; one interrupted is
-# resumed. On the 2-core CPU one 60M-step seed is about 45 min; this is GPU work.
+# resumed. On the 2-core CPU Playground's settings ran at 2,321 env steps/s (shared CPU):
+# 7.3 h per 60.9M-step seed; this is GPU work.
 #
 #   bash experiments/gpu_ppo.sh              # writes runs/ppo/{cartpole-mpqjax,cartpole-playground,pg-cartpole}/
 set -euo pipefail
