@@ -7,10 +7,12 @@ Each part adds to the one before it, all called from Python (no JAX), medians of
   and control layout (the floor the backend can reach; one model for every row);
 - ``simulate``: ``CPhysics._simulate``: the pool plus our NumPy preparation of its inputs;
 - ``host``: ``CPhysics._host``, the whole host callback: plus broadcasting, finiteness checks,
-  the model cache and the output arrays.
+  the model cache and the output arrays;
+- ``callback``: ``jit(vmap(CPhysics.rollout))``: plus the ``pure_callback`` dispatch;
+- ``rollout``: ``jit(vmap(env.rollout))`` from the task's reset state, what the planner calls:
+  plus the task's JAX side (costs, observations).
 
-``benchmarks/task_step.py``'s ``c`` row times the jitted ``vmap(env.rollout)`` around the same
-callback; its excess over ``host`` is the callback's dispatch and the task's JAX side.
+``benchmarks/task_step.py``'s ``c`` row times that last one round-robin with the MJX variants.
 
     python benchmarks/c_backend_parts.py --env peg
 """
@@ -77,6 +79,20 @@ def main(argv=None):
         "simulate": median_ms(lambda: c._simulate(model, q, v, ctrl, mocap), args.repeats),
         "host": median_ms(lambda: c._host(flat[None], q, v, ctrl, mocap), args.repeats),
     }
+    import jax
+    import jax.numpy as jnp
+
+    def ready(fn, *a):
+        return lambda: jax.block_until_ready(fn(*a))
+
+    m = env.nominal_model()
+    cb = jax.jit(jax.vmap(lambda q_, v_, a_, mo_: c.rollout(fields, q_, v_, a_, mo_)))
+    parts["callback"] = median_ms(ready(cb, jnp.asarray(q), jnp.asarray(v), jnp.asarray(ctrl),
+                                        jnp.asarray(mocap).reshape(K, H, -1, 3)), args.repeats)
+    s0 = env.reset(jax.random.PRNGKey(0), m)
+    acts = jax.random.uniform(jax.random.PRNGKey(1), (K, H, env.action_dim), minval=-1, maxval=1)
+    full = jax.jit(jax.vmap(lambda a: env.rollout(m, s0, a)))
+    parts["rollout"] = median_ms(ready(full, acts), args.repeats)
     print(f"{args.env} K={K} H={H} x{c.substeps} substeps, {c.nthread} threads: "
           + ", ".join(f"{k} {ms:.2f} ms" for k, ms in parts.items()))
     out = args.out or os.path.join("results", "benchmarks", f"c_backend_parts-{args.env}.json")
