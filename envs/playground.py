@@ -102,15 +102,16 @@ class PlaygroundTask(Env):
         self.action_low = np.where(limited, m.actuator_ctrlrange[:, 0], -1.0).astype(np.float32)
         self.action_high = np.where(limited, m.actuator_ctrlrange[:, 1], 1.0).astype(np.float32)
         self.substeps = int(self._pg.n_substeps)
+        from mpqjax import ppo
+        ppo_budget = ppo.PRESET_BUDGETS["playground"]
         # MPPI and learning settings as for our cartpole (the paper's); the episode is the env's
         self.defaults = TaskDefaults(
             horizon=32, particles=60, variance=0.45, temperature=0.1,
             filter_coeffs=(1.0, 0.0, 0.0), step_size=1.0, discount=0.99,
             buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
             total_steps=100_000, eval_every=5000, eval_episodes=10,
-            # Playground's tuned PPO: 983,040 samples per iteration; 62 iterations (60.9M steps,
-            # Playground's 60M rounded to whole iterations, as Brax does), validated every 2
-            ppo_steps=62 * 983_040, ppo_eval_every=2 * 983_040, ppo_preset="playground")
+            # Playground's tuned PPO and its budget (60.9M steps, validated every 2 iterations)
+            ppo_steps=ppo_budget[0], ppo_eval_every=ppo_budget[1], ppo_preset="playground")
         self._init_physics(physics, self.mj_model)
 
     @property

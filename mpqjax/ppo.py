@@ -90,10 +90,12 @@ PRESETS = {
 }
 
 
-# A preset's own budget (env steps, validation interval), used where a task's default budget is
-# another preset's: ours as for our tasks; Playground's 60M steps rounded to whole iterations (62, as Brax rounds),
-# validated every 2 iterations.
-PRESET_BUDGETS = {"mpqjax": (20_000_000, 40_000), "playground": (62 * 983_040, 2 * 983_040)}
+# A preset's own budget (env steps, validation interval): the playground tasks' default, and the
+# default wherever a run picks a preset other than its task's. Ours as for our tasks; Playground's
+# 60M steps rounded to whole iterations (62, as Brax rounds), validated every 2 iterations.
+_PG_ITERATION = PRESETS["playground"].samples_per_iteration  # 983,040
+PRESET_BUDGETS = {"mpqjax": (20_000_000, 40_000),
+                  "playground": (62 * _PG_ITERATION, 2 * _PG_ITERATION)}
 
 
 def preset(name: str) -> PPOConfig:
