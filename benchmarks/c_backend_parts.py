@@ -25,7 +25,8 @@ import os
 import sys
 import time
 
-PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-mass": (100, 20), "pen": (100, 32)}
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from task_step import PAPER  # noqa: E402  (the paper's K, H per task)
 
 
 def median_ms(fn, repeats):
