@@ -5,6 +5,7 @@
     python experiments/figures.py decay-h32                 # the paper's protocol (100k steps)
     python experiments/figures.py fixed-lambda --scale 0.2  # 20k steps: marked as reduced
     python experiments/figures.py --resume runs/fig-decay-h32-<time>
+    python experiments/figures.py --redraw runs/fig-decay-h32-<time>   # new plot code, no run
 
 Each panel (experiments/harness/panels.py) is a list of programs, one per static setting (task,
 H, K); a program's grid of traced values (λ0, λF, b) runs vmapped with the seeds, as one compile.
@@ -43,6 +44,10 @@ def build_parser():
     p.add_argument("--table", metavar="DIR", default=None,
                    help="print the summary of the finished figure in DIR as a Markdown table "
                         "(after checking its SHA256SUMS), and exit")
+    p.add_argument("--redraw", metavar="DIR", default=None,
+                   help="rewrite figure.png, results.json and curves.csv of the finished figure "
+                        "in DIR (a run folder, with its programs' folders) with this checkout's "
+                        "report code, running nothing, and exit")
     p.add_argument("--scale", type=float, default=1.0,
                    help="fraction of the paper's training steps (and so of its validations), "
                         "in (0, 1]; every other setting stays the paper's. Below 1 every output "
@@ -90,7 +95,10 @@ def parse_sets(items):
 def parse_args(argv):
     args = build_parser().parse_args(argv)
     cli.check_session(args, argv)
-    if args.table:
+    if args.table or args.redraw:
+        if args.name or args.resume:
+            raise cli.UsageError("--table and --redraw read a finished figure's own settings; "
+                                 "drop the panel name and --resume")
         return args
     if args.list or args.resume:
         if args.name and args.resume:
@@ -127,17 +135,17 @@ def spec_text(spec: dict) -> str:
     return json.dumps(dict(body, sha256=hashlib.sha256(canon.encode()).hexdigest()), indent=2)
 
 
-def read_spec(out: str) -> dict:
+def read_spec(out: str, flag: str = "--resume") -> dict:
     try:
         spec = json.load(open(os.path.join(out, SPEC)))
         body = {k: v for k, v in spec.items() if k != "sha256"}
         ok = spec.get("sha256") == hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
     except FileNotFoundError:
-        raise cli.UsageError(f"--resume {out}: no {SPEC} (not a figure folder)")
+        raise cli.UsageError(f"{flag} {out}: no {SPEC} (not a figure folder)")
     except (OSError, ValueError, AttributeError):
         ok = False
     if not ok:
-        raise cli.UsageError(f"--resume {out}: {SPEC} is damaged (it fails its digest); "
+        raise cli.UsageError(f"{flag} {out}: {SPEC} is damaged (it fails its digest); "
                              "start the figure again in a new folder")
     return spec
 
@@ -205,6 +213,26 @@ def run_figure(panel, spec, out, devices, no_progress):
     return plan, finished
 
 
+def redraw(out):
+    """Rewrites a finished figure's files from its programs' sealed run folders with the report
+    code of this checkout (a fixed or changed plot, without running the figure again)."""
+    if not os.path.isdir(out):
+        raise cli.UsageError(f"--redraw {out}: no such folder")
+    spec = read_spec(out, "--redraw")  # then every program must have finished (sealed)
+    panel = panels.PANELS[spec["name"]]
+    plan = [(p, program_args(panel, p, spec, spec.get("devices"), True))
+            for p in programs_of(panel, spec)]
+    finished = {}
+    for p, _ in plan:
+        sub = os.path.join(out, p.name)
+        ok, why = store.sealed(sub) if os.path.isdir(sub) else (False, "its folder is missing")
+        if not ok:
+            raise cli.UsageError(f"--redraw {out}: program {p.name}: {why} (a results/ copy "
+                                 "keeps only the figure's own files: redraw the run folder)")
+        finished[p.name] = figure_report.load_run(sub)
+    return figure_report.write(panel, spec, plan, finished, out)
+
+
 def _open(program, args, sub, out, bar, no_progress):
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
@@ -232,7 +260,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = parse_args(argv)
-        cluster_cfg = (None if args.list or args.table
+        cluster_cfg = (None if args.list or args.table or args.redraw
                        else cluster.check(args, bool(args.resume)))
         if cluster_cfg is not None and args.name and not args.no_ppo \
                 and panels.PANELS[args.name].ppo:
@@ -256,6 +284,15 @@ def main(argv=None) -> int:
             return 2
         import json
         print(figure_report.markdown(json.load(open(os.path.join(args.table, "results.json")))), end="")
+        return 0
+    if args.redraw:
+        try:
+            results = redraw(args.redraw)
+        except cli.UsageError as e:
+            print(f"figures.py: error: {e}", file=sys.stderr)
+            return 2
+        print(f"rewrote figure.png, results.json and curves.csv in {args.redraw}/ "
+              f"({len(results['summary'])} curves)")
         return 0
     runner.start_jax(args.devices, cluster_cfg)
     try:

@@ -132,3 +132,22 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     assert _numbers(out) == _numbers(uninterrupted)
     again = _run("--resume", out)
     assert again.returncode == 2 and "finished" in again.stderr
+
+
+def test_redraw_rewrites_a_finished_figure_from_its_programs(uninterrupted, tmp_path):
+    import shutil
+    out = str(tmp_path / "copy")
+    shutil.copytree(uninterrupted, out)
+    before = _numbers(out)
+    os.remove(os.path.join(out, "figure.png"))  # e.g. a plot made by older report code
+    r = _run("--redraw", out)
+    assert r.returncode == 0 and "rewrote" in r.stdout, r.stderr[-3000:]
+    assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
+    assert _numbers(out) == before  # the same numbers, sealed again
+    assert _run("--table", out).returncode == 0
+    shutil.rmtree(os.path.join(out, "h16"))  # a results/ copy has no program folders
+    for args, words in [([out], "program h16"), ([str(tmp_path)], "not a figure folder")]:
+        r = _run("--redraw", *args)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = _run("horizon", "--redraw", out)
+    assert r.returncode == 2 and "drop the panel name" in r.stderr

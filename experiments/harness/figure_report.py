@@ -198,9 +198,12 @@ def _draw_curves(panel, results, plan, finished, plt):
 
 def _draw_hk(panel, results, plan, finished, plt):
     """Fig. 2g: best validation reward at the end of training over H, one line per K, one
-    panel per λ."""
+    panel per λ; dashed in the same colour, MPPI on the biased model at the same (H, K): the
+    model bias that λ is to overcome."""
     import numpy as np
     rows = [r for r in results["summary"] if r["method"].startswith("mpq")]
+    biased = [r for r in results["summary"] if r["method"].split(":")[0] == "mppi-biased"
+              and r["final_mean"] is not None]
     lams = sorted({r["grid"]["lambda_0"] for r in rows}, reverse=True)
     ks = sorted({r["particles"] for r in rows})
     fig, axes = plt.subplots(1, len(lams), figsize=(6.5 * len(lams), 4.8), dpi=120,
@@ -216,11 +219,16 @@ def _draw_hk(panel, results, plan, finished, plt):
                 continue
             h, m, se = map(np.array, zip(*pts))
             ax.errorbar(h, m, yerr=se, color=colors[ki], marker="o", capsize=3, label=f"K={k}")
+            base = sorted((r["horizon"], r["final_mean"]) for r in biased if r["particles"] == k)
+            if base:
+                bh, bm = map(np.array, zip(*base))
+                ax.plot(bh, bm, color=colors[ki], ls="--", lw=1, alpha=0.8,
+                        label=f"MPPI biased, K={k}")
         ax.set_xscale("log", base=2)
         ax.set_xlabel("horizon H")
         ax.set_title(f"λ = {lam:g}", fontsize=10)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=7, loc="lower right", ncol=2)
     axes[0, 0].set_ylabel("best validation reward (mean ± s.e. over seeds)")
     fig.suptitle(_title(panel, results), fontsize=9.5)
     return fig
