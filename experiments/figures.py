@@ -283,7 +283,11 @@ def main(argv=None) -> int:
             print(f"figures.py: error: --table {args.table}: {why}", file=sys.stderr)
             return 2
         import json
-        print(figure_report.markdown(json.load(open(os.path.join(args.table, "results.json")))), end="")
+        results = json.load(open(os.path.join(args.table, "results.json")))
+        print(figure_report.markdown(results), end="")
+        if panels.PANELS.get(results["figure"], None) is not None \
+                and panels.PANELS[results["figure"]].kind == "hk-grid":
+            print("\n" + figure_report.hk_markdown(results), end="")
         return 0
     if args.redraw:
         try:

@@ -151,3 +151,19 @@ def test_redraw_rewrites_a_finished_figure_from_its_programs(uninterrupted, tmp_
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = _run("horizon", "--redraw", out)
     assert r.returncode == 2 and "drop the panel name" in r.stderr
+
+
+def test_hk_grid_table_puts_each_program_in_its_cell():
+    from harness import figure_report
+    summary = []
+    for h, k in [(1, 10), (1, 30), (64, 10), (64, 30)]:
+        for lam in (1.0, 0.8):
+            summary.append(dict(method=f"mpq:λ={lam:g}", horizon=h, particles=k,
+                                grid=dict(lambda_0=lam), best_mean=-h * k - lam, best_se=0.5))
+        summary.append(dict(method="mppi-biased", horizon=h, particles=k, final_mean=-7.0 * h))
+        summary.append(dict(method="mppi-true", horizon=h, particles=k, final_mean=None))
+    lines = figure_report.hk_markdown({"summary": summary}).splitlines()
+    assert lines[0].startswith("| H: best λ = 1 / best λ = 0.8 / MPPI biased / MPPI true |")
+    assert lines[0].endswith("| K = 10 | K = 30 |") and len(lines) == 4
+    assert lines[3] == ("| H = 64 | -641.0 ± 0.5 / -640.8 ± 0.5 / -448.0 / n/a "
+                        "| -1921.0 ± 0.5 / -1920.8 ± 0.5 / -448.0 / n/a |")

@@ -248,6 +248,34 @@ def print_summary(results, out, wall):
     print(f"results in {out}/ (figure.png, results.json, curves.csv)")
 
 
+def hk_markdown(results) -> str:
+    """Fig. 2g's numbers as a grid: one row per H, one column per K; each cell the best
+    validation reward of λ = 1 and of the other λ, then MPPI on the biased and on the true
+    model at that (H, K) (final), means over seeds (± s.e. for MPQ(λ))."""
+    rows = results["summary"]
+    hs = sorted({r["horizon"] for r in rows})
+    ks = sorted({r["particles"] for r in rows})
+    lams = sorted({r["grid"]["lambda_0"] for r in rows if "grid" in r}, reverse=True)
+
+    def cell(h, k):
+        here = [r for r in rows if r["horizon"] == h and r["particles"] == k]
+        parts = []
+        for lam in lams:
+            r = next((r for r in here if r.get("grid", {}).get("lambda_0") == lam), None)
+            parts.append("n/a" if r is None or r["best_mean"] is None
+                         else f"{r['best_mean']:.1f} ± {r['best_se'] or 0.0:.1f}")
+        for base in ("mppi-biased", "mppi-true"):
+            r = next((r for r in here if r["method"].split(":")[0] == base), None)
+            parts.append("n/a" if r is None or r["final_mean"] is None else f"{r['final_mean']:.1f}")
+        return " / ".join(parts)
+
+    what = " / ".join([f"best λ = {lam:g}" for lam in lams] + ["MPPI biased", "MPPI true"])
+    lines = [f"| H: {what} | " + " | ".join(f"K = {k}" for k in ks) + " |",
+             "|" + " --- |" * (len(ks) + 1)]
+    lines += ["| " + " | ".join([f"H = {h}"] + [cell(h, k) for k in ks]) + " |" for h in hs]
+    return "\n".join(lines) + "\n"
+
+
 def markdown(results) -> str:
     """The summary of a finished figure as a Markdown table (for REPRODUCTION.md)."""
     def pm(m, s):
