@@ -199,13 +199,22 @@ def _draw_curves(panel, results, plan, finished, plt):
 def _draw_hk(panel, results, plan, finished, plt):
     """Fig. 2g: best validation reward at the end of training over H, one line per K, one
     panel per λ; dashed in the same colour, MPPI on the biased model at the same (H, K): the
-    model bias that λ is to overcome."""
+    model bias that λ is to overcome. The y range is the baselines' with a margin: a collapsed
+    run (e.g. at H = 1, where an untrained Q decides almost alone) would otherwise flatten every
+    other point, so points below it sit on the bottom edge as down-triangles with their value."""
     import numpy as np
     rows = [r for r in results["summary"] if r["method"].startswith("mpq")]
     biased = [r for r in results["summary"] if r["method"].split(":")[0] == "mppi-biased"
               and r["final_mean"] is not None]
     lams = sorted({r["grid"]["lambda_0"] for r in rows}, reverse=True)
     ks = sorted({r["particles"] for r in rows})
+    ref = [r["final_mean"] for r in results["summary"] if r["method"].startswith("mppi")
+           and r["final_mean"] is not None]
+    best = [r["best_mean"] for r in rows if r["best_mean"] is not None]
+    top = max(best + ref) if best + ref else 0.0
+    low = min(ref) if ref else min(best + [top - 1.0])
+    span = max(top - low, 1.0)
+    bottom, top = low - 0.15 * span, top + 0.08 * span
     fig, axes = plt.subplots(1, len(lams), figsize=(6.5 * len(lams), 4.8), dpi=120,
                              squeeze=False, sharey=True)
     colors = plt.cm.plasma(np.linspace(0.0, 0.85, len(ks)))
@@ -218,18 +227,28 @@ def _draw_hk(panel, results, plan, finished, plt):
             if not pts:
                 continue
             h, m, se = map(np.array, zip(*pts))
-            ax.errorbar(h, m, yerr=se, color=colors[ki], marker="o", capsize=3, label=f"K={k}")
+            out = m < bottom
+            shown = np.where(out, bottom, m)
+            ax.errorbar(h[~out], m[~out], yerr=se[~out], color=colors[ki], marker="o",
+                        capsize=3, ls="none")
+            ax.plot(h, shown, color=colors[ki], marker="", label=f"K={k}")
+            for hx, mx in zip(h[out], m[out]):
+                ax.plot([hx], [bottom], color=colors[ki], marker="v", ms=8, clip_on=False)
+                ax.annotate(f"{mx:,.0f}", (hx, bottom), textcoords="offset points",
+                            xytext=(4, 4 + 9 * ki), fontsize=6.5, color=colors[ki])
             base = sorted((r["horizon"], r["final_mean"]) for r in biased if r["particles"] == k)
             if base:
                 bh, bm = map(np.array, zip(*base))
                 ax.plot(bh, bm, color=colors[ki], ls="--", lw=1, alpha=0.8,
                         label=f"MPPI biased, K={k}")
         ax.set_xscale("log", base=2)
+        ax.set_ylim(bottom, top)
         ax.set_xlabel("horizon H")
         ax.set_title(f"λ = {lam:g}", fontsize=10)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, loc="lower right", ncol=2)
-    axes[0, 0].set_ylabel("best validation reward (mean ± s.e. over seeds)")
+    axes[0, 0].set_ylabel("best validation reward (mean ± s.e. over seeds)\n"
+                          "▼ = below the axis (its value)")
     fig.suptitle(_title(panel, results), fontsize=9.5)
     return fig
 
