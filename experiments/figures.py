@@ -285,8 +285,7 @@ def main(argv=None) -> int:
         import json
         results = json.load(open(os.path.join(args.table, "results.json")))
         print(figure_report.markdown(results), end="")
-        if panels.PANELS.get(results["figure"], None) is not None \
-                and panels.PANELS[results["figure"]].kind == "hk-grid":
+        if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
             print("\n" + figure_report.hk_markdown(results), end="")
         return 0
     if args.redraw:
