@@ -114,21 +114,32 @@ def test_tiny_figure_writes_its_files(uninterrupted):
 
 
 def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
+    import shutil
+    from mpqjax import checkpoint
     out = str(tmp_path / "killed")
     proc = subprocess.Popen([sys.executable, FIG, "horizon", *TINY, "--out", out], env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 600
     second = os.path.join(out, "h16", "checkpoints")
-    # kill inside the second program, after its first checkpoint
-    while not (os.path.isdir(second) and any(n.isdigit() for n in os.listdir(second))):
+    # kill inside the second program, once its first checkpoint is complete (digest written)
+    while not any(os.path.exists(os.path.join(second, str(s), checkpoint.DIGEST))
+                  for s in checkpoint.steps(second)):
         assert proc.poll() is None, proc.communicate()
         assert time.time() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not os.path.exists(os.path.join(out, "results.json"))
+    # and the third program as if killed between orbax's finalise and the digest: a checkpoint
+    # folder without its digest, the only one (CI once killed a figure in that window)
+    step = checkpoint.steps(second)[-1]
+    third = os.path.join(out, "h32", "checkpoints", str(step))
+    shutil.copytree(os.path.join(second, str(step)), third)
+    os.remove(os.path.join(third, checkpoint.DIGEST))
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "program h32: checkpoint" in r.stderr and "begins again" in r.stderr, r.stderr[-3000:]
+    assert os.path.isdir(os.path.join(out, "damaged-checkpoints", "h32", str(step)))
     assert _numbers(out) == _numbers(uninterrupted)
     again = _run("--resume", out)
     assert again.returncode == 2 and "finished" in again.stderr
