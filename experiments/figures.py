@@ -238,25 +238,13 @@ def _open(program, args, sub, out, bar, no_progress):
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
     cluster.barrier("program-start")  # every process looks at the folder as it is now
-    ckpts = os.path.join(sub, "checkpoints")
-    from mpqjax import checkpoint
-    good, failed = checkpoint.newest_valid(ckpts)
-    if good is None and failed:
-        # killed between orbax's finalise and the digest (or damaged before any passed): the
-        # program's settings are the figure's, so it begins again; the bad ones are kept aside
-        cluster.barrier("program-bad-checkpoints")
-        if cluster.is_main():
-            aside = os.path.join(out, "damaged-checkpoints", program.name)
-            os.makedirs(os.path.dirname(aside), exist_ok=True)
-            if os.path.exists(aside):
-                shutil.rmtree(aside)
-            shutil.move(ckpts, aside)
-            detail = "; ".join(f"checkpoint {s}: {r}" for s, r in failed)
-            store.say(f"figures.py: program {program.name}: {detail}; none passes its digest, "
-                      f"so it begins again (moved to {aside})")
-        cluster.barrier("program-bad-checkpoints-moved")
-    elif good is not None:
-        saved, prog, step = store.load_resume(sub, "figures.py")
+    # a program's settings are the figure's: with no checkpoint that passes its digest (e.g.
+    # killed between orbax's finalise and the digest) it begins again, the bad ones kept aside
+    step = store.newest_good_checkpoint(
+        sub, f"figures.py: program {program.name}", none_ok=True,
+        damaged=os.path.join(out, "damaged-checkpoints", program.name))
+    if step is not None:
+        saved, prog, step = store.load_resume(sub, "figures.py", step)
         saved.no_progress = no_progress
         if args.devices is not None:  # else the run's own count, so it repeats its rounding
             saved.devices = args.devices

@@ -16,6 +16,7 @@ import hashlib
 import os
 import shutil
 import sys
+from typing import Optional
 
 from harness.cli import UsageError
 
@@ -109,37 +110,45 @@ def say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def newest_good_checkpoint(out: str, prog_name: str = "run.py") -> int:
+def newest_good_checkpoint(out: str, prog_name: str = "run.py", damaged: Optional[str] = None,
+                           none_ok: bool = False) -> Optional[int]:
     """The newest checkpoint of ``out`` that passes its digest; the ones after it that fail are
-    moved to ``out/damaged-checkpoints`` (one line each). Raises UsageError if none passes."""
+    moved to ``damaged`` (default ``out/damaged-checkpoints``), one line each.
+
+    If none passes: raises UsageError, or with ``none_ok`` (a caller that can begin the run again,
+    like a figure's program) moves every failed one aside and returns None."""
     from mpqjax import checkpoint
     ckpt_dir = os.path.join(out, "checkpoints")
     step, failed = checkpoint.newest_valid(ckpt_dir)
-    if step is None:
+    if step is None and not none_ok:
         if failed:
             detail = "; ".join(f"{s}: {r}" for s, r in failed)
             raise UsageError(f"--resume {out}: no checkpoint passes its digest ({detail}); "
                              "nothing to resume from")
         raise UsageError(f"--resume {out}: no checkpoint found in {ckpt_dir}")
     from harness import cluster
-    damaged = os.path.join(out, "damaged-checkpoints")
+    damaged = damaged or os.path.join(out, "damaged-checkpoints")
+    then = (f"resuming from checkpoint {step}" if step is not None
+            else "none passes its digest, so it begins again")
+    if failed:
+        cluster.barrier("checkpoints-verified")  # no process still reads what is moved
     for s, reason in failed if cluster.is_main() else ():
         os.makedirs(damaged, exist_ok=True)
         dest = os.path.join(damaged, str(s))
         if os.path.exists(dest):
             shutil.rmtree(dest)
         shutil.move(checkpoint.step_dir(ckpt_dir, s), dest)
-        say(f"{prog_name}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; "
-            f"resuming from checkpoint {step}")
+        say(f"{prog_name}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; {then}")
     cluster.barrier("damaged-moved")
     return step
 
 
-def load_resume(out: str, prog_name: str = "run.py"):
+def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None):
     """(settings namespace, progress dict, checkpoint step) of the interrupted run in ``out``.
 
     A finished run (results sealed) is refused; one whose results fail their digest is rebuilt
-    from its last good checkpoint. Raises UsageError.
+    from its last good checkpoint (``step`` if the caller has already found it with
+    ``newest_good_checkpoint``). Raises UsageError.
     """
     from mpqjax import checkpoint
     if os.path.exists(os.path.join(out, "results.json")):
@@ -147,7 +156,8 @@ def load_resume(out: str, prog_name: str = "run.py"):
         if ok:
             raise UsageError(f"--resume {out}: that run has finished (results.json exists)")
         say(f"{prog_name}: {out}: {why}; rebuilding the results from the last good checkpoint")
-    step = newest_good_checkpoint(out, prog_name)
+    if step is None:
+        step = newest_good_checkpoint(out, prog_name)
     try:
         prog = checkpoint.restore_metadata(os.path.join(out, "checkpoints"), step)["prog"]
     except Exception as e:  # digest passed but orbax cannot read it: not ours to trust
