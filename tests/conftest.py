@@ -7,7 +7,14 @@ a second run of the suite much faster.
 
 import os
 
-import jax
+# LLVM's optimisations are about 40% of XLA's CPU compile time and buy run time the tests'
+# tiny programs do not need (a tiny cartpole training program: XLA compile 31.9 s -> 18.6 s,
+# the same numbers). Set before JAX starts its backend; run.py and figures.py started by the
+# tests inherit it. The persistent cache keys on XLA_FLAGS, so this never mixes with a run's.
+os.environ["XLA_FLAGS"] = " ".join(
+    [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
+
+import jax  # noqa: E402
 import pytest
 
 _CACHE = os.environ.get("MPQJAX_TEST_CACHE",
