@@ -15,6 +15,17 @@ TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", 
         "--no-progress"]
 
 
+def _load_run_module():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("run_py", RUN)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # puts experiments/ on sys.path, as the command does
+    return module
+
+
+RUN_MODULE = _load_run_module()
+
+
 def run(*args, timeout=600):
     env = dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
         "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
@@ -60,12 +71,32 @@ def test_help_explains_every_flag():
     (["--eval-episodes", "1000000", "--particles", "3000"], "overflows the program's int32"),
     (["--buffer-size", "3000000000"], "overflows the program's int32"),
 ])
-def test_bad_input_is_one_line_exit_2(args, words, tmp_path):
+def test_bad_input_is_one_line_exit_2(args, words, tmp_path, monkeypatch, capsys):
+    """run.py's main in this process (a new Python per case costs 6-10 s of imports): every
+    check it makes before it writes anything, in its order; only start_jax (which sets up a new
+    process's JAX: this one's already has 2 CPU devices) is skipped. Three cases run as the
+    real command below."""
+    from harness import runner
+    monkeypatch.setattr(runner, "start_jax", lambda *a, **k: None)
+    code = RUN_MODULE.main([*args, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # a start that fails leaves no --out behind
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--env", "nope"], "valid names: cartpole"),        # the parser's checks
+    (["--no-such-flag"], "unrecognized arguments"),      # argparse's own error, as one line
+    (["--particles", "3000000"], "GiB for validation"),  # the task's settings resolved
+])
+def test_bad_input_as_a_command(args, words, tmp_path):
     r = run(*args, "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
-    assert not (tmp_path / "o").exists()  # a start that fails leaves no --out behind
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_ppo_preset_brings_its_own_budget_unless_given():

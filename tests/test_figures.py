@@ -14,6 +14,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIG = os.path.join(ROOT, "experiments", "figures.py")
+TINY_FIG = os.path.join(ROOT, "tests", "tiny_figure.py")  # the horizon panel at H = 8 and 64 only
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
 from harness import cli, panels, runner  # noqa: E402
@@ -24,8 +25,8 @@ TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--seeds", "2", "--devices", "1", "--no-progress"]
 
 
-def _run(*args):
-    return subprocess.run([sys.executable, FIG, *args], capture_output=True, text=True,
+def _run(*args, script=TINY_FIG):
+    return subprocess.run([sys.executable, script, *args], capture_output=True, text=True,
                           timeout=900, env=_env())
 
 
@@ -47,12 +48,12 @@ def test_every_panel_builds_and_passes_the_input_checks(name, scale):
 
 
 def test_list_and_bad_input():
-    r = _run("--list")
+    r = _run("--list", script=FIG)
     assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
     for args, words in [(["nope"], "unknown panel"), (["decay-h32", "--scale", "0"], "--scale"),
                         (["decay-h32", "--set", "horizon=3"], "KEY one of"),
                         ([], "name a panel")]:
-        r = _run(*args)
+        r = _run(*args, script=FIG)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
@@ -103,10 +104,10 @@ def test_tiny_figure_writes_its_files(uninterrupted):
     for f in ("figure.png", "results.json", "curves.csv", "SHA256SUMS", "figure.json"):
         assert os.path.exists(os.path.join(out, f)), f
     res = json.load(open(os.path.join(out, "results.json")))
-    assert set(res["programs"]) == {"h8", "h16", "h32", "h64"}
+    assert set(res["programs"]) == {"h8", "h64"}
     mpq = [r for r in res["summary"] if r["method"].startswith("mpq")]
-    assert len(mpq) == 5  # λ = 1 at every H, and the decayed λ at H = 64
-    assert {r["horizon"] for r in mpq} == {8, 16, 32, 64}
+    assert len(mpq) == 3  # λ = 1 at each H, and the decayed λ at H = 64
+    assert {r["horizon"] for r in mpq} == {8, 64}
     assert "not the paper's protocol" in res["protocol"]
     assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
     header = open(os.path.join(out, "curves.csv")).readline()
@@ -117,29 +118,30 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     import shutil
     from mpqjax import checkpoint
     out = str(tmp_path / "killed")
-    proc = subprocess.Popen([sys.executable, FIG, "horizon", *TINY, "--out", out], env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, TINY_FIG, "horizon", *TINY, "--out", out],
+                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 600
-    second = os.path.join(out, "h16", "checkpoints")
-    # kill inside the second program, once its first checkpoint is complete (digest written)
-    while not any(os.path.exists(os.path.join(second, str(s), checkpoint.DIGEST))
-                  for s in checkpoint.steps(second)):
+    first = os.path.join(out, "h8", "checkpoints")
+    # kill inside the first program, once its first checkpoint is complete (digest written)
+    while not any(os.path.exists(os.path.join(first, str(s), checkpoint.DIGEST))
+                  for s in checkpoint.steps(first)):
         assert proc.poll() is None, proc.communicate()
         assert time.time() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not os.path.exists(os.path.join(out, "results.json"))
-    # and the third program as if killed between orbax's finalise and the digest: a checkpoint
+    assert not os.path.exists(os.path.join(out, "h8", "results.json"))
+    # and the second program as if killed between orbax's finalise and the digest: a checkpoint
     # folder without its digest, the only one (CI once killed a figure in that window)
-    step = checkpoint.steps(second)[-1]
-    third = os.path.join(out, "h32", "checkpoints", str(step))
-    shutil.copytree(os.path.join(second, str(step)), third)
-    os.remove(os.path.join(third, checkpoint.DIGEST))
+    step = checkpoint.steps(first)[-1]
+    second = os.path.join(out, "h64", "checkpoints", str(step))
+    shutil.copytree(os.path.join(first, str(step)), second)
+    os.remove(os.path.join(second, checkpoint.DIGEST))
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "program h32: checkpoint" in r.stderr and "begins again" in r.stderr, r.stderr[-3000:]
-    assert os.path.isdir(os.path.join(out, "damaged-checkpoints", "h32", str(step)))
+    assert "program h64: checkpoint" in r.stderr and "begins again" in r.stderr, r.stderr[-3000:]
+    assert os.path.isdir(os.path.join(out, "damaged-checkpoints", "h64", str(step)))
     assert _numbers(out) == _numbers(uninterrupted)
     again = _run("--resume", out)
     assert again.returncode == 2 and "finished" in again.stderr
@@ -156,8 +158,8 @@ def test_redraw_rewrites_a_finished_figure_from_its_programs(uninterrupted, tmp_
     assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
     assert _numbers(out) == before  # the same numbers, sealed again
     assert _run("--table", out).returncode == 0
-    shutil.rmtree(os.path.join(out, "h16"))  # a results/ copy has no program folders
-    for args, words in [([out], "program h16"), ([str(tmp_path)], "not a figure folder")]:
+    shutil.rmtree(os.path.join(out, "h8"))  # a results/ copy has no program folders
+    for args, words in [([out], "program h8"), ([str(tmp_path)], "not a figure folder")]:
         r = _run("--redraw", *args)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = _run("horizon", "--redraw", out)

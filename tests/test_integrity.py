@@ -11,6 +11,9 @@ import sys
 
 import pytest
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "experiments"))
+
 from test_reliability import FLAGS, RUN, _env, _results, _run, _start_and_wait, uninterrupted  # noqa: F401
 
 
@@ -75,19 +78,40 @@ def drop_digest(step_dir):
     os.remove(os.path.join(step_dir, "mpqjax_digest.json"))
 
 
-@pytest.mark.parametrize("damage", [flip_bit, invert_64_bytes, truncate, garbage_metadata,
-                                    empty_metadata, drop_digest], ids=lambda f: f.__name__)
-def test_damaged_latest_checkpoint_falls_back_and_matches(damage, stopped, uninterrupted, tmp_path):
+def _damaged_copy(stopped, tmp_path, damage):
     out = str(tmp_path / "run")
     shutil.copytree(stopped, out)
     newest, previous = _ckpts(out)[:2]
     damage(os.path.join(out, "checkpoints", str(newest)))
+    return out, newest, previous
+
+
+def _says_it_falls_back(stderr, out, newest, previous):
+    lines = [l for l in stderr.splitlines() if f"checkpoint {newest}" in l]
+    assert len(lines) == 1 and f"resuming from checkpoint {previous}" in lines[0], stderr
+    assert "Traceback" not in stderr
+    assert os.path.isdir(os.path.join(out, "damaged-checkpoints", str(newest)))
+    assert not os.path.exists(os.path.join(out, "checkpoints", str(newest)))
+
+
+@pytest.mark.parametrize("damage", [flip_bit, invert_64_bytes, truncate, garbage_metadata,
+                                    empty_metadata, drop_digest], ids=lambda f: f.__name__)
+def test_every_damage_fails_its_digest_and_is_set_aside(damage, stopped, tmp_path, capsys):
+    """The check --resume makes before anything compiles (store.load_resume, run.py's own call):
+    each kind of damage fails the digest, the checkpoint is moved aside with one line, and the
+    step resumed from is the one before it. What the run then reports: the test below."""
+    from harness import store
+    out, newest, previous = _damaged_copy(stopped, tmp_path, damage)
+    _, prog, step = store.load_resume(out)
+    assert step == previous and prog["ckpt"] == previous
+    _says_it_falls_back(capsys.readouterr().err, out, newest, previous)
+
+
+def test_damaged_latest_checkpoint_falls_back_and_matches(stopped, uninterrupted, tmp_path):
+    out, newest, previous = _damaged_copy(stopped, tmp_path, flip_bit)
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
-    lines = [l for l in r.stderr.splitlines() if f"checkpoint {newest}" in l]
-    assert len(lines) == 1 and f"resuming from checkpoint {previous}" in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
-    assert os.path.isdir(os.path.join(out, "damaged-checkpoints", str(newest)))
+    _says_it_falls_back(r.stderr, out, newest, previous)
     assert _results(out) == uninterrupted  # never a number from the damaged checkpoint
 
 

@@ -38,15 +38,18 @@ def test_mjx_matches_c_mujoco_through_contact(peg):
     torques: joint state and peg tip agree with mj_step within 2e-3 (float32 vs float64 through
     contacts), 1e-4 before the first contact."""
     env, step, reset, _ = peg
-    model = env.nominal_model()
+    # committed to the device like the jitted models the module's `step` compiled for: an
+    # uncommitted model would compile it again (the same program)
+    model = jax.device_put(env.nominal_model(), jax.devices()[0])
     m = env.mj_model
     d = mujoco.MjData(m)
     hole = np.array([0.65, 0.0, -0.9])
     d.qpos[:] = peg_mod.START_QPOS
     d.mocap_pos[0] = hole
+    mujoco.mj_forward(m, d)
+    tip = jnp.asarray(d.site("peg_tip").xpos, jnp.float32)  # C MuJoCo's, checked every step below
     s = peg_mod.PegState(jnp.asarray(peg_mod.START_QPOS), jnp.zeros(7), jnp.asarray(hole, jnp.float32),
-                         jnp.asarray(hole, jnp.float32), env._tip(model, jnp.asarray(peg_mod.START_QPOS)),
-                         jax.random.PRNGKey(0))
+                         jnp.asarray(hole, jnp.float32), tip, jax.random.PRNGKey(0))
     rng = np.random.default_rng(0)
     contacts, worst_free, worst = 0, 0.0, 0.0
     for t in range(90):
@@ -67,10 +70,10 @@ def test_mjx_matches_c_mujoco_through_contact(peg):
 
 
 def test_sensor_noise_only_in_the_true_world(peg):
-    env, step, _, models = peg
+    env, step, reset, models = peg
     true_model, biased = models(env.nominal_model(), -1.0)
     _, exact = models(env.nominal_model(), 0.0)
-    starts = jax.vmap(lambda k: env.reset(k, true_model))(jax.random.split(jax.random.PRNGKey(1), 4000))
+    starts = jax.vmap(reset, (0, None))(jax.random.split(jax.random.PRNGKey(1), 4000), true_model)
     noise = np.asarray(starts.target - starts.hole)
     assert np.std(noise) == pytest.approx(peg_mod.SENSOR_SIGMA, rel=0.05)
     assert abs(np.mean(noise)) < 0.01

@@ -16,6 +16,11 @@ def pen():
     return env, jax.jit(env.step), jax.jit(env.make_models)
 
 
+@pytest.fixture(scope="module")
+def observe(pen):
+    return jax.jit(pen[0].observe)  # eagerly, its MJX kinematics is hundreds of dispatches
+
+
 def _c_reward_and_obs(env, d, goal_euler):
     """DAPG pen-v0's reward and observation, computed the way gymnasium-robotics does, from a C
     MuJoCo model whose target body is rotated with its own euler2quat."""
@@ -36,7 +41,7 @@ def _c_reward_and_obs(env, d, goal_euler):
     return r, obs, goal
 
 
-def test_mjx_matches_c_mujoco_and_dapg_reward(pen):
+def test_mjx_matches_c_mujoco_and_dapg_reward(pen, observe):
     """20 control steps (100 physics steps) of random hand motion from the start, fingers
     touching the pen from step 5: reward and observation equal DAPG's computed on C MuJoCo, and
     each control step agrees with mj_step's on the same patched model: to float32 round-off
@@ -61,7 +66,7 @@ def test_mjx_matches_c_mujoco_and_dapg_reward(pen):
     for t in range(20):
         r_c, obs_c, goal_c = _c_reward_and_obs(env, d, euler)
         np.testing.assert_allclose(s.goal, goal_c, atol=1e-5)
-        np.testing.assert_allclose(env.observe(model, s), obs_c, atol=1e-4)
+        np.testing.assert_allclose(observe(model, s), obs_c, atol=1e-4)
         a = rng.uniform(-1, 1, 24).astype(np.float32)
         d.ctrl[:] = np.asarray(env._act_mean + a * env._act_half)
         d.qacc_warmstart[:] = 0.0

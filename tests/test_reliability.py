@@ -64,13 +64,10 @@ def uninterrupted(tmp_path_factory):
     return _results(out)
 
 
-def test_same_flags_same_curves(uninterrupted, tmp_path):
-    out = str(tmp_path / "again")
-    assert _run(*FLAGS, "--out", out).returncode == 0
-    assert _results(out) == uninterrupted  # bit for bit, timings aside
-
-
 def test_sigkill_then_resume_gives_identical_results(uninterrupted, tmp_path):
+    """Also same-seed determinism across processes: the killed process's checkpointed state is
+    what the resumed run goes on from, so any difference from the uninterrupted run's would show
+    in the final numbers (bit for bit, timings aside)."""
     out = str(tmp_path / "killed")
     rng = random.Random(os.getpid())
     proc = _start_and_wait(out, rng.randint(2, 6))
