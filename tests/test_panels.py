@@ -1,0 +1,94 @@
+"""experiments/figures.py without running a figure: every panel builds and passes the input
+checks, bad input is one line, the grid program compiles once for all its traced values, and the
+Fig. 2g table. (A figure run end to end, killed and resumed, redrawn: test_figures.py.)"""
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIG = os.path.join(ROOT, "experiments", "figures.py")
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+from harness import cli, panels, runner  # noqa: E402
+from test_reliability import _env  # noqa: E402  (the subprocess environment with the test cache)
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, FIG, *args], capture_output=True, text=True,
+                          timeout=900, env=_env())
+
+
+@pytest.mark.parametrize("name", sorted(panels.PANELS))
+@pytest.mark.parametrize("scale", [1.0, 0.05])
+def test_every_panel_builds_and_passes_the_input_checks(name, scale):
+    import figures
+    panel = panels.PANELS[name]
+    spec = {"name": name, "scale": scale, "seeds": 3, "ppo": True, "set": {}}
+    progs = figures.programs_of(panel, spec)
+    assert len({p.name for p in progs}) == len(progs)
+    for p in progs:
+        args = figures.program_args(panel, p, spec, None, True)
+        assert args.steps % args.eval_every == 0 and args.steps >= args.eval_every
+        if scale == 1.0:
+            assert args.steps == (100_000 if panel.env == "cartpole" else 75_000)
+        for point in p.grid:
+            assert 0.0 <= point.lambda_final <= point.lambda_0 <= 1.0
+
+
+def test_list_and_bad_input():
+    r = _run("--list")
+    assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
+    for args, words in [(["nope"], "unknown panel"), (["decay-h32", "--scale", "0"], "--scale"),
+                        (["decay-h32", "--set", "horizon=3"], "KEY one of"),
+                        ([], "name a panel")]:
+        r = _run(*args)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_grid_program_compiles_once_for_all_traced_values():
+    """One jitted block program serves any λ0, λF, b of a grid of the same size."""
+    import mpqjax.envs as envs
+    from mpqjax import train
+    env = envs.make("cartpole")
+    args = cli.settings_namespace(horizon=4, particles=8, steps=4, eval_every=2,
+                                  eval_episodes=2, episode_length=5, batch_size=4, seeds=2,
+                                  methods=["mpq"], devices=1)
+    cli.resolve(args, env)
+    grid_a = [runner.GridPoint("a", 1.0, 0.8, -0.5), runner.GridPoint("b", 0.9, 0.9, -0.3)]
+    grid_b = [runner.GridPoint("c", 0.7, 0.5, 0.2), runner.GridPoint("d", 1.0, 1.0, -0.7)]
+    s = runner.Session(env=env, args=args, grid=grid_a, out="unused", prog={"timing": {}})
+    runner.setup(s)
+    trainer = train.make_train(env, s.cfg)
+    block = jax.jit(jax.vmap(trainer.train_block, (0, 0, None, None)))
+    state = jax.vmap(trainer.init)(s.keys, s.hp)
+    _, m_a = block(state, s.hp, s.starts, jnp.bool_(True))
+    s2 = runner.Session(env=env, args=args, grid=grid_b, out="unused", prog={"timing": {}})
+    runner.setup(s2)
+    _, m_b = block(state, s2.hp, s2.starts, jnp.bool_(True))
+    assert block._cache_size() == 1  # the second grid compiled nothing
+    lam_a, lam_b = jax.device_get(m_a.eval_lambda), jax.device_get(m_b.eval_lambda)
+    # trajectories are (grid point, seed): λ after 2 of 4 steps, λ0 / (1 + κ√2), per point
+    want_a = [1.0 / (1 + (1 / 0.8 - 1) / 2 * 2 ** 0.5)] * 2 + [0.9] * 2
+    want_b = [0.7 / (1 + (0.7 / 0.5 - 1) / 2 * 2 ** 0.5)] * 2 + [1.0] * 2
+    assert lam_a == pytest.approx(want_a, rel=1e-5) and lam_b == pytest.approx(want_b, rel=1e-5)
+
+
+def test_hk_grid_table_puts_each_program_in_its_cell():
+    from harness import figure_report
+    summary = []
+    for h, k in [(1, 10), (1, 30), (64, 10), (64, 30)]:
+        for lam in (1.0, 0.8):
+            summary.append(dict(method=f"mpq:λ={lam:g}", horizon=h, particles=k,
+                                grid=dict(lambda_0=lam), best_mean=-h * k - lam, best_se=0.5))
+        summary.append(dict(method="mppi-biased", horizon=h, particles=k, final_mean=-7.0 * h))
+        summary.append(dict(method="mppi-true", horizon=h, particles=k, final_mean=None))
+    lines = figure_report.hk_markdown({"summary": summary}).splitlines()
+    assert lines[0].startswith("| H: best λ = 1 / best λ = 0.8 / MPPI biased / MPPI true |")
+    assert lines[0].endswith("| K = 10 | K = 30 |") and len(lines) == 4
+    assert lines[3] == ("| H = 64 | -641.0 ± 0.5 / -640.8 ± 0.5 / -448.0 / n/a "
+                        "| -1921.0 ± 0.5 / -1920.8 ± 0.5 / -448.0 / n/a |")
