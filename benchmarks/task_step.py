@@ -31,6 +31,7 @@ import sys
 import time
 
 PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-mass": (100, 20), "pen": (100, 32)}
+VARIANTS = ("mjx", "mjx_split", "c", "c_per_step", "c_1t", "c_2t")
 
 
 def main(argv=None):
@@ -46,8 +47,15 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=None,
                    help="devices for mjx_split (CPU: cores made devices) [default: all cores]; "
                         "1 = no split variant")
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), metavar="NAME",
+                   help="variants to time, of: " + ", ".join(VARIANTS) + " (c_2t is always "
+                        "timed: the floor of every ratio). Fewer variants isolate one: the "
+                        "round-robin itself can move a variant's time")
     p.add_argument("--out", default="results/benchmarks/task_step.json", help="JSON output path")
     args = p.parse_args(argv)
+    bad = [v for v in args.variants if v not in VARIANTS]
+    if bad:
+        p.error(f"unknown variant(s) {', '.join(bad)}; valid: {', '.join(VARIANTS)}")
     bad = [e for e in args.envs if e not in PAPER]
     if bad:
         p.error(f"unknown env(s) {', '.join(bad)}; valid: {', '.join(PAPER)}")
@@ -96,17 +104,18 @@ def main(argv=None):
         fns = {"mjx": (rollout, (model, state, actions)),
                "c": (rollout_c, (model, state, actions)),
                "c_per_step": (per_step_c, (model, state, actions))}
-        if mesh is not None and K % mesh.size == 0:  # shard_map needs equal shares
+        if mesh is not None and K % mesh.size == 0 and "mjx_split" in args.variants:
             fns["mjx_split"] = (jax.shard_map(
                 rollout, mesh=mesh, in_specs=(P(), P(), P(sharding.AXIS)),
                 out_specs=P(sharding.AXIS), check_vma=False),
                 # put_model commits the model to device 0: replicate it (and the start) instead.
                 jax.device_put((model, state, actions), (NamedSharding(mesh, P()),) * 2
                                + (NamedSharding(mesh, P(sharding.AXIS)),)))
+        fns = {n: f for n, f in fns.items() if n in args.variants}
         compiled, secs = compile_all(fns)
         calls = {n: (lambda fn=fn, fargs=fargs: fn(*fargs)) for n, (fn, fargs) in compiled.items()}
         closers = []
-        for nt in (1, 2):
+        for nt in sorted({2} | ({1} if "c_1t" in args.variants else set())):
             call, r = c_floor_fn(env, K, H * substeps, nt)
             calls[f"c_{nt}t"] = call
             closers.append(r)
@@ -115,28 +124,24 @@ def main(argv=None):
             r.close()
         physics = K * H * substeps
         row = {"env": name, "particles": K, "horizon": H, "substeps": substeps,
-               "nv": int(m.nv), "npair": int(m.npair), "compile_s": secs["mjx"],
+               "nv": int(m.nv), "npair": int(m.npair), "variants": sorted(med),
                **{f"{k}_ms": 1e3 * v for k, v in med.items()},
-               "mjx_us_per_physics_step": 1e6 * med["mjx"] / physics,
-               "c_1t_us_per_physics_step": 1e6 * med["c_1t"] / physics,
-               "mjx_over_c_1t": med["mjx"] / med["c_1t"], "mjx_over_c_2t": med["mjx"] / med["c_2t"],
-               "c_compile_s": secs["c"], "c_over_c_2t": med["c"] / med["c_2t"],
-               "c_per_step_over_c_2t": med["c_per_step"] / med["c_2t"],
-               "mjx_over_c": med["mjx"] / med["c"]}
-        split_msg = ""
-        if "mjx_split" in med:
-            row["mjx_split_over_c_2t"] = med["mjx_split"] / med["c_2t"]
-            row["mjx_split_speedup"] = med["mjx"] / med["mjx_split"]
-            split_msg = (f"; split {row['mjx_split_ms']:.1f} ms ({row['mjx_split_speedup']:.2f}x "
-                         f"faster, {row['mjx_split_over_c_2t']:.2f}x C2t)")
+               **{f"{k}_compile_s": v for k, v in secs.items()},
+               **{f"{k}_over_c_2t": v / med["c_2t"] for k, v in med.items() if k != "c_2t"},
+               **{f"{k}_us_per_physics_step": 1e6 * v / physics for k, v in med.items()}}
+        if "mjx" in med:  # the names earlier results used
+            row["compile_s"] = secs["mjx"]
+            for k in ("c_1t", "c"):
+                if k in med:
+                    row[f"mjx_over_{k}"] = med["mjx"] / med[k]
+            if "mjx_split" in med:
+                row["mjx_split_speedup"] = med["mjx"] / med["mjx_split"]
         rows.append(row)
-        print(f"{name:<9} K={K:<4} H={H:<3} x{substeps} substeps: MJX {row['mjx_ms']:9.1f} ms "
-              f"({row['mjx_us_per_physics_step']:6.1f} us/step), C 1t {row['c_1t_ms']:8.1f} ms "
-              f"({row['c_1t_us_per_physics_step']:5.1f} us/step), C 2t {row['c_2t_ms']:8.1f} ms; "
-              f"MJX/C1t {row['mjx_over_c_1t']:5.2f}x, MJX/C2t {row['mjx_over_c_2t']:5.2f}x; "
-              f"compile {row['compile_s']:.1f} s{split_msg}; backend c {row['c_ms']:.1f} ms = "
-              f"{row['c_over_c_2t']:.2f}x C2t (per step {row['c_per_step_over_c_2t']:.2f}x), "
-              f"compile {row['c_compile_s']:.2f} s", flush=True)
+        print(f"{name:<9} K={K:<4} H={H:<3} x{substeps} substeps: "
+              + ", ".join(f"{k} {1e3 * v:.1f} ms" + (f" ({v / med['c_2t']:.2f}x c_2t)"
+                                                    if k != "c_2t" else "")
+                          for k, v in med.items())
+              + "; compile " + ", ".join(f"{k} {v:.1f} s" for k, v in secs.items()), flush=True)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"rows": rows, "backend": jax.default_backend(),
