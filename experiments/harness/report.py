@@ -173,6 +173,8 @@ def _seed_curves(rows, method, key="reward"):
 def band(ax, x, y, color, label, **kw):
     import numpy as np
     mean = np.nanmean(y, axis=0) if y.size else y
+    if len(x) <= 8:  # a reduced-scale run's few validations: show where the points are
+        kw = {"marker": "o", "ms": 4, "clip_on": False, **kw}
     ax.plot(x, mean, color=color, lw=2, label=label, **kw)
     if y.shape[0] > 1:
         se = np.nanstd(y, axis=0, ddof=1) / np.sqrt(y.shape[0])
