@@ -132,7 +132,10 @@ class PegInsertion(Env):
 
     def nominal_model(self) -> PegModel:
         sigma = SENSOR_SIGMA if self.bias_kind == "sensor" else 0.0
-        return PegModel(self._mjx, jnp.float32(sigma), jnp.float32(0.0))
+        # committed to the mjx.Model's device like every other leaf (and like the output of a
+        # jitted make_models): a jitted function called with both would otherwise compile twice
+        device = next(iter(jax.tree.leaves(self._mjx)[0].devices()))
+        return PegModel(self._mjx, *jax.device_put((jnp.float32(sigma), jnp.float32(0.0)), device))
 
     def make_models(self, nominal: PegModel, bias: chex.Numeric) -> tuple[PegModel, PegModel]:
         b = jnp.asarray(bias, jnp.float32)

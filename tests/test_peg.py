@@ -29,6 +29,10 @@ def test_reset_and_step_under_jit(peg):
     assert float(cost) == pytest.approx(float(jnp.sum(jnp.abs(d)) + 5 * jnp.linalg.norm(d)), rel=1e-5)
     # the paper's 25 dims: qpos, qvel, ee, target, ee - target, L1, L2
     np.testing.assert_allclose(obs[14:17], s2.ee)
+    # the nominal model and a jitted make_models' output are the same kind of argument: one
+    # compile serves both (its two scalars were once uncommitted and compiled step twice)
+    step(env.nominal_model(), s, jnp.zeros(7))
+    assert step._cache_size() == 1
     np.testing.assert_allclose(obs[17:20], s2.target)
     assert float(obs[24]) == pytest.approx(float(jnp.linalg.norm(s2.ee - s2.target)), rel=1e-5)
 
@@ -38,9 +42,7 @@ def test_mjx_matches_c_mujoco_through_contact(peg):
     torques: joint state and peg tip agree with mj_step within 2e-3 (float32 vs float64 through
     contacts), 1e-4 before the first contact."""
     env, step, reset, _ = peg
-    # committed to the device like the jitted models the module's `step` compiled for: an
-    # uncommitted model would compile it again (the same program)
-    model = jax.device_put(env.nominal_model(), jax.devices()[0])
+    model = env.nominal_model()
     m = env.mj_model
     d = mujoco.MjData(m)
     hole = np.array([0.65, 0.0, -0.9])
