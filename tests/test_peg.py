@@ -29,12 +29,12 @@ def test_reset_and_step_under_jit(peg):
     assert float(cost) == pytest.approx(float(jnp.sum(jnp.abs(d)) + 5 * jnp.linalg.norm(d)), rel=1e-5)
     # the paper's 25 dims: qpos, qvel, ee, target, ee - target, L1, L2
     np.testing.assert_allclose(obs[14:17], s2.ee)
+    np.testing.assert_allclose(obs[17:20], s2.target)
+    assert float(obs[24]) == pytest.approx(float(jnp.linalg.norm(s2.ee - s2.target)), rel=1e-5)
     # the nominal model and a jitted make_models' output are the same kind of argument: one
     # compile serves both (its two scalars were once uncommitted and compiled step twice)
     step(env.nominal_model(), s, jnp.zeros(7))
     assert step._cache_size() == 1
-    np.testing.assert_allclose(obs[17:20], s2.target)
-    assert float(obs[24]) == pytest.approx(float(jnp.linalg.norm(s2.ee - s2.target)), rel=1e-5)
 
 
 def test_mjx_matches_c_mujoco_through_contact(peg):
