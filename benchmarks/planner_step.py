@@ -94,6 +94,47 @@ def c_floor_fn(env, n_seq, horizon, nthread):
     return call, r
 
 
+def replay_floor_fn(cphysics, run, nthread=2):
+    """The floor of exactly the physics a C-backend program simulates: ``run()`` once while
+    recording every ``mujoco.rollout`` call that ``cphysics`` (an ``mpqjax.c_physics.CPhysics``
+    whose pool has started) makes, then a zero-argument callable replaying all of them on a
+    fresh ``nthread`` pool (same models, initial states, controls and warm starts), and that
+    pool to close afterwards.
+
+    A generic floor (``c_floor_fn``: random controls from ``qpos0``) misses the cost of the
+    states a policy actually visits: a peg in contact with the hole's walls costs C MuJoCo's
+    solver more than an arm swinging in free space. This one is "mujoco.rollout of the same
+    physics steps" to the letter; what it leaves out of the program's time is our overhead.
+    """
+    import jax
+    import mujoco
+    from mujoco import rollout
+
+    pool, records = cphysics._pool, []
+    if pool is None:
+        raise ValueError("call the program once first: the C thread pool starts lazily")
+
+    class Recorder:  # stands in for the pool during one call
+        def rollout(self, models, datas, init, control, **kw):
+            records.append((models, init.copy(), control.copy(), kw))
+            return pool.rollout(models, datas, init, control, **kw)
+
+    cphysics._pool = Recorder()
+    try:
+        jax.block_until_ready(run())
+    finally:
+        cphysics._pool = pool
+    r = rollout.Rollout(nthread=nthread)
+    datas = [mujoco.MjData(cphysics.mj_model) for _ in range(nthread)]
+
+    def call():
+        for models, init, control, kw in records:
+            r.rollout(models, datas, init, control, **kw)
+
+    call()
+    return call, r
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)

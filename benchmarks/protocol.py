@@ -8,8 +8,13 @@ program once (reported as compile time), then times, median of --repeats:
   every horizon step, act in the true world, store the target, one Adam step), from a scan of
   --scan-steps steps, divided by their number;
 - ``validation_s``: one validation of --eval-episodes episodes x 100 steps for all seeds;
-- ``floor``: C MuJoCo ``mujoco.rollout`` (2 threads) of the same model steps, timed round-robin
-  with the training program.
+- ``floor``: C MuJoCo ``mujoco.rollout`` (2 threads) of the same number of model steps (random
+  controls from ``qpos0``), timed round-robin with the training program;
+- ``replay_floor`` (``c`` variant): ``mujoco.rollout`` (2 threads) replaying every physics call
+  the timed program and validation make, with their own states and controls
+  (``planner_step.replay_floor_fn``): the floor of the same physics steps to the letter. On
+  peg the two differ: the planner's states touch the hole and its walls, where C MuJoCo's solver
+  works harder than for an arm in free space.
 
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
@@ -68,7 +73,7 @@ def main(argv=None):
         return 2
 
     import jax
-    from planner_step import c_floor_fn, interleaved, split_variants
+    from planner_step import c_floor_fn, interleaved, replay_floor_fn, split_variants
     import jax.numpy as jnp
     from mpqjax import evaluate, mppi, train
 
@@ -126,13 +131,28 @@ def main(argv=None):
                 # Round-robin with the C floor for the same model steps, so load drift on this
                 # shared machine hits every variant alike.
                 floor_call, pool = c_floor_fn(env, S * K, H * substeps, 2)
+                pools = [pool]
                 reps = max(1, args.scan_steps // 20)
                 calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)])
+                val_calls = dict(evals)
+                if "c" in progs:  # and the floor of the very physics the c program steps
+                    c_phys = variants["c"][0]._c
+                    calls["replay_floor"], pool = replay_floor_fn(c_phys, progs["c"])
+                    pools.append(pool)
+                    if "c" in evals:
+                        val_calls["replay_floor"], pool = replay_floor_fn(c_phys, evals["c"])
+                        pools.append(pool)
                 medians = interleaved(calls, args.repeats)
-                pool.close()
                 floor_step = medians["floor"] / reps
                 row["floor_step_ms"] = 1e3 * floor_step
-                val = interleaved(evals, 2) if evals else {}
+                val = interleaved(val_calls, 2) if val_calls else {}
+                for pool in pools:
+                    pool.close()
+                if "replay_floor" in medians:
+                    replay_step = medians["replay_floor"] / args.scan_steps
+                    row.update(c_replay_floor_step_ms=1e3 * replay_step,
+                               c_step_over_replay_floor=medians["c"] / args.scan_steps
+                               / replay_step)
                 msg = f"{args.env} S={S} K={K:4d} H={H:3d}:"
                 for name in variants:
                     step_s = medians[name] / args.scan_steps
@@ -154,6 +174,18 @@ def main(argv=None):
                                     f"{name}_protocol_over_floor": predicted / floor_total})
                         msg += (f", validation {val[name]:5.1f} s, protocol "
                                 f"{predicted / 60:5.1f} min = {predicted / floor_total:.2f}x floor")
+                    if name == "c" and "c_replay_floor_step_ms" in row:
+                        msg += (f"; against the replayed physics: step "
+                                f"{row['c_step_over_replay_floor']:.2f}x")
+                        if "replay_floor" in val:
+                            replay_total = (cfg.total_steps * row["c_replay_floor_step_ms"] / 1e3
+                                            + n_val * val["replay_floor"])
+                            row.update(c_replay_floor_validation_s=val["replay_floor"],
+                                       c_validation_over_replay_floor=val["c"]
+                                       / val["replay_floor"],
+                                       c_protocol_over_replay_floor=predicted / replay_total)
+                            msg += (f", validation {row['c_validation_over_replay_floor']:.2f}x, "
+                                    f"protocol {predicted / replay_total:.2f}x")
                 rows.append(row)
                 print(msg, flush=True)
     rss_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20

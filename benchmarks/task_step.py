@@ -13,7 +13,10 @@ For each task it times, round-robin in one process (``planner_step.interleaved``
 - ``c_per_step``: the same backend called once per control step (``scan(env.step)``): why the
   planner takes the whole-horizon path;
 - ``c_1t`` / ``c_2t``: ``mujoco.rollout`` of the same K x H x substeps physics steps, 1 and 2
-  threads, on the same (patched) ``MjModel``: the floor.
+  threads, on the same (patched) ``MjModel``: the floor (random controls from ``qpos0``);
+- ``c_replay`` (with ``c``): ``mujoco.rollout`` (2 threads) replaying the very calls the ``c``
+  row makes (its start state, its controls held over the substeps, its sensors' extra step;
+  ``planner_step.replay_floor_fn``): ``c`` over it is the backend's own overhead.
 
 Compile time is reported apart from the steady state (median of --repeats). Prints a table and
 writes JSON (--out).
@@ -49,7 +52,7 @@ def main(argv=None):
                         "1 = no split variant")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), metavar="NAME",
                    help="variants to time, of: " + ", ".join(VARIANTS) + " (c_2t is always "
-                        "timed: the floor of every ratio). Fewer variants isolate one: the "
+                        "timed: the floor of every ratio; c_replay with c). Fewer variants isolate one: the "
                         "round-robin itself can move a variant's time")
     p.add_argument("--out", default="results/benchmarks/task_step.json", help="JSON output path")
     args = p.parse_args(argv)
@@ -67,7 +70,8 @@ def main(argv=None):
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
-    from planner_step import c_floor_fn, compile_all, interleaved, split_variants
+    from planner_step import (c_floor_fn, compile_all, interleaved, replay_floor_fn,
+                               split_variants)
     _, mesh = split_variants(jax, args.devices)
     from jax.sharding import NamedSharding, PartitionSpec as P
     from mpqjax import sharding
@@ -115,6 +119,9 @@ def main(argv=None):
         compiled, secs = compile_all(fns)
         calls = {n: (lambda fn=fn, fargs=fargs: fn(*fargs)) for n, (fn, fargs) in compiled.items()}
         closers = []
+        if "c" in calls:
+            calls["c_replay"], r = replay_floor_fn(env_c._c, calls["c"])
+            closers.append(r)
         for nt in sorted({2} | ({1} if "c_1t" in args.variants else set())):
             call, r = c_floor_fn(env, K, H * substeps, nt)
             calls[f"c_{nt}t"] = call
@@ -136,11 +143,15 @@ def main(argv=None):
                     row[f"mjx_over_{k}"] = med["mjx"] / med[k]
             if "mjx_split" in med:
                 row["mjx_split_speedup"] = med["mjx"] / med["mjx_split"]
+        if "c_replay" in med:
+            row["c_over_c_replay"] = med["c"] / med["c_replay"]
         rows.append(row)
         print(f"{name:<9} K={K:<4} H={H:<3} x{substeps} substeps: "
               + ", ".join(f"{k} {1e3 * v:.1f} ms" + (f" ({v / med['c_2t']:.2f}x c_2t)"
                                                     if k != "c_2t" else "")
                           for k, v in med.items())
+              + (f"; c {row['c_over_c_replay']:.2f}x its replayed physics"
+                 if "c_over_c_replay" in row else "")
               + "; compile " + ", ".join(f"{k} {v:.1f} s" for k, v in secs.items()), flush=True)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
