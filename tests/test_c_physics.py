@@ -173,6 +173,38 @@ def test_vmap_over_seeds_and_a_bias_sweep_is_one_host_call(tasks):
     assert np.abs(out[0] - out[2]).max() > 1e-3  # the bias reaches every row
 
 
+def test_replay_floor_steps_exactly_the_backends_physics(tasks):
+    """benchmarks' replay floor (the denominator of our published overhead ratios) records every
+    mujoco.rollout call of one program call and replays the same physics: as many calls, and
+    states equal to the ones the backend returned (float32 of the same float64 rollout)."""
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks"))
+    from planner_step import replay_floor_fn
+
+    env = tasks["cartpole"]["c"]
+    biased = tasks["cartpole"]["biased"]
+    starts = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(4), 3), biased)
+    acts = jax.random.uniform(jax.random.PRNGKey(5), (3, 8, 1), minval=-1, maxval=1)
+    prog = jax.jit(jax.vmap(lambda s, a: env.rollout(biased, s, a)[0].qpos))
+    want = np.asarray(prog(starts, acts))  # starts the pool
+    calls = env._c.calls
+    pool = env._c._pool
+    replayed = []
+    floor, r = replay_floor_fn(env._c, lambda: prog(starts, acts))
+    try:
+        assert env._c.calls == calls + 1 and env._c._pool is pool  # one call, pool restored
+        orig = r.rollout
+        r.rollout = lambda *a, **k: replayed.append(orig(*a, **k))
+        floor()
+    finally:
+        r.close()
+    assert len(replayed) == 1
+    state = replayed[0][0]  # [rows, steps, nstate]
+    at = c_physics._offset(env._c.mj_model, c_physics._FULL, int(mujoco.mjtState.mjSTATE_QPOS))
+    np.testing.assert_array_equal(state[:, :, at:at + 2].astype(np.float32), want[:, 1:])
+
+
 def test_planner_on_c_dynamics_matches_mjx_and_compiles_once(tasks):
     """mppi.plan with the task's ``dynamics`` (the whole-horizon C rollout) plans what it plans
     on MJX, to float rounding; a second call with new traced values compiles nothing."""
