@@ -52,8 +52,8 @@ def main(argv=None):
                         "1 = no split variant")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), metavar="NAME",
                    help="variants to time, of: " + ", ".join(VARIANTS) + " (c_2t is always "
-                        "timed: the floor of every ratio; c_replay with c). Fewer variants isolate one: the "
-                        "round-robin itself can move a variant's time")
+                        "timed: the floor of every ratio; c_replay with c). Fewer variants "
+                        "isolate one: the round-robin itself can move a variant's time")
     p.add_argument("--out", default="results/benchmarks/task_step.json", help="JSON output path")
     args = p.parse_args(argv)
     bad = [v for v in args.variants if v not in VARIANTS]
