@@ -1,26 +1,31 @@
 #!/usr/bin/env python
 """Where the C physics backend's time goes: one K x H batch of a task, timed piecewise.
 
-Each part adds to the one before it, all called from Python (no JAX), medians of --repeats:
+Every part simulates the same physics: the backend's host inputs for one planning batch (from
+the task's reset state, K random action sequences), recorded from a first call of the planner's
+program. Each part adds to the one before it, medians of --repeats:
 
-- ``pool``: ``mujoco.rollout.Rollout.rollout`` with the backend's own pool, datas, initial states
-  and control layout (the floor the backend can reach; one model for every row);
+- ``pool``: ``mujoco.rollout`` replaying the backend's own call on a fresh pool of its threads (its
+  models, initial states, controls and warm starts; ``planner_step.replay_floor_fn``): the floor
+  of these physics steps, what task_step.py's ``c_replay`` and protocol.py's ``replay_floor``
+  time;
 - ``simulate``: ``CPhysics._simulate``: the pool plus our NumPy preparation of its inputs;
 - ``host``: ``CPhysics._host``, the whole host callback: plus broadcasting, finiteness checks,
   the model cache and the output arrays;
 - ``callback``: ``jit(vmap(CPhysics.rollout))``: plus the ``pure_callback`` dispatch;
 - ``rollout``: ``jit(vmap(env.rollout))`` from the task's reset state, what the planner calls:
-  plus the task's JAX side (costs, observations);
+  plus the task's JAX side (costs, the sensor's readings);
 - ``rollout_args``: the same with the model and the start state passed as arguments of the
   compiled call, as ``benchmarks/task_step.py``'s ``c`` row calls it (the planner's own program
-  holds them inside its scan: it does not pay the flattening of a whole ``mjx.Model`` per call);
-- ``rollout_in_scan``: the same R = 10 times inside one compiled ``lax.scan`` with the model an
-  argument, per batch: how the training program calls it (one callback per planning step);
-- ``floor_2t``: ``mujoco.rollout`` of the same K x H x substeps physics steps on 2 threads (task_step's
-  ``c_2t``, the target's floor).
+  holds them inside its scan);
+- ``rollout_in_scan``: the same batch R = 10 times inside one compiled ``lax.scan`` with the
+  model an argument, per batch: how the training program calls it (one callback per planning
+  step);
+- ``floor_2t``: the generic floor, ``mujoco.rollout`` of as many physics steps with random
+  controls from ``qpos0`` on 2 threads (task_step's ``c_2t``).
 
 All parts are timed round-robin (``planner_step.interleaved``), so the machine's drifting load
-hits them alike; the ratios to ``floor_2t`` are printed and written.
+hits them alike; the ratios to ``pool`` and to ``floor_2t`` are printed and written.
 
     python benchmarks/c_backend_parts.py --env peg
 """
@@ -46,53 +51,60 @@ def main(argv=None):
     p.add_argument("--out", default=None,
                    help="JSON output [default: results/benchmarks/c_backend_parts-ENV.json]")
     args = p.parse_args(argv)
-    import mujoco
     import numpy as np
     import mpqjax.envs as envs
     from mpqjax.c_physics import model_fields
 
     K = args.particles or PAPER[args.env][0]
     H = args.horizon or PAPER[args.env][1]
-    env = envs.make(args.env, physics="c")
-    c = env._c
-    fields = model_fields(env.nominal_model(), env.c_fields)
-    flat = np.concatenate([np.zeros(0, np.float32)]
-                          + [np.ravel(np.asarray(v, np.float32)) for v in fields.values()])
-    d = mujoco.MjData(c.mj_model)
-    q = np.tile(d.qpos.astype(np.float32), (K, 1))
-    v = np.zeros((K, c.nv), np.float32)
-    ctrl = np.random.default_rng(0).uniform(-1, 1, (K, H, c.nu)).astype(np.float32)
-    mocap = np.tile(c._mocap0.reshape(1, 1, -1).astype(np.float32), (K, H, 1))
-    model = c._model_for(flat)
-    c._simulate(model, q[:1], v[:1], ctrl[:1], mocap[:1])  # starts the pool
-    steps = H * c.substeps + (1 if c.nsensordata else 0)
-    init = np.tile(c._state0, (K, 1))
-    control = np.zeros((K, steps, c._ncontrol))
-    calls = {
-        "pool": lambda: c._pool.rollout(model, c._datas, init, control, control_spec=c._spec,
-                                        initial_warmstart=np.zeros((K, c.nv))),
-        "simulate": lambda: c._simulate(model, q, v, ctrl, mocap),
-        "host": lambda: c._host(flat[None], q, v, ctrl, mocap),
-    }
     import jax
     import jax.numpy as jnp
-    from planner_step import c_floor_fn, interleaved
+    from planner_step import c_floor_fn, interleaved, replay_floor_fn
 
+    env = envs.make(args.env, physics="c")
+    c = env._c
     m = env.nominal_model()
-    cb = jax.jit(jax.vmap(lambda q_, v_, a_, mo_: c.rollout(fields, q_, v_, a_, mo_)))
-    cb_args = (jnp.asarray(q), jnp.asarray(v), jnp.asarray(ctrl),
-               jnp.asarray(mocap).reshape(K, H, -1, 3))
-    calls["callback"] = lambda: cb(*cb_args)
+    fields = model_fields(m, env.c_fields)
     s0 = env.reset(jax.random.PRNGKey(0), m)
     acts = jax.random.uniform(jax.random.PRNGKey(1), (K, H, env.action_dim), minval=-1, maxval=1)
+    # Every part simulates the same physics: the host inputs of this one planning batch, recorded
+    # from a program traced while the callback is wrapped (the timed programs are traced after).
+    seen = {}
+    host, simulate = c._host, c._simulate
+
+    def record_host(*a):
+        seen["host"] = [np.array(x) for x in a]
+        return host(*a)
+
+    def record_simulate(*a):
+        seen["simulate"] = a
+        return simulate(*a)
+
+    c._host = record_host
+    jax.block_until_ready(jax.jit(jax.vmap(lambda a: env.rollout(m, s0, a)))(acts))
+    c._host, c._simulate = host, record_simulate
+    host(*seen["host"])
+    c._simulate = simulate
+    flat, q, v, ctrl, mocap = seen["host"]  # leading batch axes, of size 1 where not batched
+    pool, replay = replay_floor_fn(c, lambda: c._simulate(*seen["simulate"]), c.nthread)
+    calls = {
+        "pool": pool,
+        "simulate": lambda: c._simulate(*seen["simulate"]),
+        "host": lambda: c._host(flat, q, v, ctrl, mocap),
+    }
+    cb = jax.jit(jax.vmap(lambda a_, q_, v_, mo_: c.rollout(fields, q_, v_, a_, mo_),
+                          in_axes=(0, None, None, None)))
+    cb_args = (jnp.asarray(ctrl), jnp.asarray(q[0]), jnp.asarray(v[0]),
+               jnp.asarray(mocap[0]).reshape(H, c.nmocap, 3))
+    calls["callback"] = lambda: cb(*cb_args)
     full = jax.jit(jax.vmap(lambda a: env.rollout(m, s0, a)))
     calls["rollout"] = lambda: full(acts)
     with_args = jax.jit(lambda m_, s_, a_: jax.vmap(lambda a: env.rollout(m_, s_, a))(a_))
     calls["rollout_args"] = lambda: with_args(m, s0, acts)
-    # As inside the training program: the model an argument, R batches in one scan, per batch.
+    # As inside the training program: the model an argument, R batches in one scan, per batch
+    # (the same batch R times, so the physics stays the same).
     R = 10
-    acts_r = jax.random.uniform(jax.random.PRNGKey(2), (R, K, H, env.action_dim),
-                                minval=-1, maxval=1)
+    acts_r = jnp.broadcast_to(acts, (R,) + acts.shape)
     in_scan = jax.jit(lambda m_, s_, a_: jax.lax.scan(
         lambda tot, a: (tot + jnp.sum(jax.vmap(lambda x: env.rollout(m_, s_, x)[1])(a)), None),
         0.0, a_)[0])
@@ -103,16 +115,20 @@ def main(argv=None):
     parts = {k: 1e3 * v for k, v in interleaved(calls, args.repeats).items()}
     parts["rollout_in_scan"] /= R
     floor.close()
+    replay.close()
     ratios = {k: ms / parts["floor_2t"] for k, ms in parts.items() if k != "floor_2t"}
+    over_pool = {k: ms / parts["pool"] for k, ms in parts.items() if k != "pool"}
     print(f"{args.env} K={K} H={H} x{c.substeps} substeps, {c.nthread} threads: "
           + ", ".join(f"{k} {ms:.2f} ms" for k, ms in parts.items()))
+    print("over pool (the same physics): "
+          + ", ".join(f"{k} {r:.2f}x" for k, r in over_pool.items()))
     print("over floor_2t: " + ", ".join(f"{k} {r:.2f}x" for k, r in ratios.items()))
     out = args.out or os.path.join("results", "benchmarks", f"c_backend_parts-{args.env}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as fh:
         json.dump({"env": args.env, "particles": K, "horizon": H, "substeps": c.substeps,
                    "threads": c.nthread, "cpu_count": os.cpu_count(), "repeats": args.repeats,
-                   "ms": parts, "over_floor_2t": ratios}, fh, indent=2)
+                   "ms": parts, "over_pool": over_pool, "over_floor_2t": ratios}, fh, indent=2)
     print(f"wrote {out}")
     return 0
 
