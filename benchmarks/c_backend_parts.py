@@ -51,16 +51,15 @@ def main(argv=None):
     p.add_argument("--out", default=None,
                    help="JSON output [default: results/benchmarks/c_backend_parts-ENV.json]")
     args = p.parse_args(argv)
+    import jax
+    import jax.numpy as jnp
     import numpy as np
     import mpqjax.envs as envs
     from mpqjax.c_physics import model_fields
+    from planner_step import c_floor_fn, interleaved, replay_floor_fn
 
     K = args.particles or PAPER[args.env][0]
     H = args.horizon or PAPER[args.env][1]
-    import jax
-    import jax.numpy as jnp
-    from planner_step import c_floor_fn, interleaved, replay_floor_fn
-
     env = envs.make(args.env, physics="c")
     c = env._c
     m = env.nominal_model()
