@@ -85,10 +85,11 @@ def main(argv=None):
     host(*seen["host"])
     c._simulate = simulate
     flat, q, v, ctrl, mocap = seen["host"]  # leading batch axes, of size 1 where not batched
-    pool, replay = replay_floor_fn(c, lambda: c._simulate(*seen["simulate"]), c.nthread)
+    sim_call = lambda: c._simulate(*seen["simulate"])  # noqa: E731
+    pool, replay = replay_floor_fn(c, sim_call, c.nthread)
     calls = {
         "pool": pool,
-        "simulate": lambda: c._simulate(*seen["simulate"]),
+        "simulate": sim_call,
         "host": lambda: c._host(flat, q, v, ctrl, mocap),
     }
     cb = jax.jit(jax.vmap(lambda a_, q_, v_, mo_: c.rollout(fields, q_, v_, a_, mo_),
