@@ -8,7 +8,10 @@ For each batch (seeds S x particles K x horizon H on cartpole) it times, side by
 - ``mpq``: the same with the Q-network evaluated at every horizon step and the blended return;
 - ``c_rollout_1t`` / ``c_rollout_2t``: ``mujoco.rollout`` of the same S*K*H model steps, 1 and 2 threads;
 - ``mjx_data_rollout``: the bare rollout again, carrying the whole ``mjx.Data`` through the scan
-  instead of the env's (qpos, qvel) state.
+  instead of the env's (qpos, qvel) state;
+- ``mjx_rollout_stock`` / ``mpq_stock``: the bare rollout and the MPQ step with MJX's own small
+  linear algebra (batched dots, LAPACK Cholesky) instead of ``mpqjax.small_linalg``'s
+  elementwise arithmetic (on a CPU; elsewhere the two are the same program).
 
 Every variant is timed round-robin (``interleaved``), so drifting load on a shared machine hits
 them alike and the ratios stay meaningful.
@@ -31,12 +34,15 @@ import time
 
 
 def compile_all(fns):
-    """{name: (fn, args)} -> {name: (compiled, args)} and {name: compile seconds}."""
+    """{name: (fn, args)} -> {name: (compiled, args)} and {name: compile seconds}. A name
+    ending in ``_stock`` is traced with MJX's own linear algebra (``mpqjax.small_linalg`` off)."""
     import jax
+    from mpqjax import small_linalg
     out, secs = {}, {}
     for name, (fn, args) in fns.items():
         t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(*args).compile()
+        with small_linalg.forced(small_linalg.enabled() and not name.endswith("_stock")):
+            compiled = jax.jit(fn).lower(*args).compile()
         secs[name] = time.perf_counter() - t0
         jax.block_until_ready(compiled(*args))  # warm-up
         out[name] = (compiled, args)
@@ -158,8 +164,7 @@ def main(argv=None):
     import jax.numpy as jnp
     import mpqjax.envs as envs
     from mpqjax import mppi, q_network
-    from mpqjax.envs.base import import_mjx
-    mjx = import_mjx()
+    from mpqjax.envs.base import mjx_step
 
     env = envs.make("cartpole")
     true_model, biased = env.make_models(env.nominal_model(), -0.5)
@@ -185,11 +190,13 @@ def main(argv=None):
                 data0 = env._data
 
                 def bare_data(states, acts):
+                    step = mjx_step()
+
                     def one(s, a_seq):
                         d = data0.replace(qpos=s.qpos, qvel=s.qvel)
 
                         def body(d, a):
-                            return mjx.step(biased, d.replace(ctrl=a)), d.qpos[0]
+                            return step(biased, d.replace(ctrl=a)), d.qpos[0]
                         return jax.lax.scan(body, d, a_seq)[1]
                     return jax.vmap(lambda s, a: jax.vmap(one, (None, 0))(s, a))(states, acts)
 
@@ -202,9 +209,12 @@ def main(argv=None):
 
                 fns = {
                     "mjx_rollout": (bare, (starts, actions)),
+                    # a new function object: JAX caches a trace per function, not per switch
+                    "mjx_rollout_stock": (lambda *a: bare(*a), (starts, actions)),
                     "mjx_data_rollout": (bare_data, (starts, actions)),
                     "mppi": (plan(False), (keys, plan_states, starts)),
-                    "mpq": (plan(True), (keys, plan_states, starts))}
+                    "mpq": (plan(True), (keys, plan_states, starts)),
+                    "mpq_stock": (plan(True), (keys, plan_states, starts))}
                 if "split" in variants:
                     from jax.sharding import PartitionSpec as P
                     axis, wrap = variants["split"]
@@ -231,6 +241,8 @@ def main(argv=None):
                 for name, c in secs.items():
                     row[f"{name}_compile_s"] = c
                 row["mpq_over_rollout"] = row["mpq_ms"] / row["mjx_rollout_ms"]
+                row["rollout_over_stock"] = row["mjx_rollout_ms"] / row["mjx_rollout_stock_ms"]
+                row["mpq_over_stock"] = row["mpq_ms"] / row["mpq_stock_ms"]
                 row["mpq_over_c_1t"] = row["mpq_ms"] / row["c_rollout_1t_ms"]
                 split_msg = ""
                 if "mpq_split_ms" in row:
@@ -247,7 +259,10 @@ def main(argv=None):
                       f"({row['mpq_over_rollout']:.2f}x rollout) | C 1t {row['c_rollout_1t_ms']:6.2f} "
                       f"2t {row['c_rollout_2t_ms']:6.2f} ({row['mpq_over_c_1t']:.2f}x C 1t) | "
                       f"compile mpq {row['mpq_compile_s']:.1f} s | full-Data rollout "
-                      f"{row['mjx_data_rollout_ms']:.2f} ms{split_msg}", flush=True)
+                      f"{row['mjx_data_rollout_ms']:.2f} ms | MJX's own linalg: rollout "
+                      f"{row['mjx_rollout_stock_ms']:.2f} ms ({row['rollout_over_stock']:.2f}x), "
+                      f"mpq {row['mpq_stock_ms']:.2f} ms ({row['mpq_over_stock']:.2f}x)"
+                      f"{split_msg}", flush=True)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],

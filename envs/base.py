@@ -75,12 +75,21 @@ def make_data(m: Any) -> Any:
     return import_mjx().make_data(m, impl="jax", device=jax.local_devices()[0])
 
 
+def mjx_step() -> Any:
+    """``mjx.step``, on XLA:CPU with its small linear algebra as elementwise arithmetic
+    (``mpqjax.small_linalg``: the same physics to float rounding, about 0.7x the time for the
+    cartpole). Decided at trace time (``MPQJAX_SMALL_LINALG``)."""
+    from mpqjax import small_linalg
+    step = import_mjx().step
+    return small_linalg.elementwise_linalg(step) if small_linalg.enabled() else step
+
+
 def physics_steps(model: Any, data: Any, n: int) -> Any:
     """``n`` MuJoCo steps (substeps of one control step) under ``lax.scan``; ctrl held."""
-    mjx = import_mjx()
+    step = mjx_step()
     if n == 1:
-        return mjx.step(model, data)
-    return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=n)[0]
+        return step(model, data)
+    return jax.lax.scan(lambda d, _: (step(model, d), None), data, None, length=n)[0]
 
 
 class Env(abc.ABC):

@@ -12,6 +12,8 @@ Modules (one concept each):
   checkpoint  orbax checkpoints of a run (import it explicitly)
   brax_env    a task as a Brax Env; ppo: the Brax PPO baseline (import explicitly: they load brax)
   validate    range checks for configs
+  small_linalg  small dots, Cholesky and triangular solves of an MJX step as elementwise arithmetic
+  mjx_patch   the fusion barrier for deep MJX kinematic trees on XLA CPU
   envs        the tasks (installed from the top-level ``envs/`` folder)
 """
 
