@@ -5,6 +5,8 @@ For each task it times, round-robin in one process (``planner_step.interleaved``
 
 - ``mjx``: ``jit(vmap(scan(env.step)))`` over K action sequences of H control steps from a start
   state (physics, all substeps, and the task's cost);
+- ``mjx_stock``: ``mjx`` with MJX's own small linear algebra (batched dots, LAPACK Cholesky)
+  instead of ``mpqjax.small_linalg``'s elementwise arithmetic (on a CPU: elsewhere the same);
 - ``mjx_split``: the same with the K sequences divided between --devices devices (on a CPU, its
   cores made JAX devices; ``jax.shard_map``), as the planner splits its particles;
 - ``c``: the task's C MuJoCo backend (``physics="c"``) as the planner runs it:
@@ -34,7 +36,7 @@ import sys
 import time
 
 PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-mass": (100, 20), "pen": (100, 32)}
-VARIANTS = ("mjx", "mjx_split", "c", "c_per_step", "c_1t", "c_2t")
+VARIANTS = ("mjx", "mjx_stock", "mjx_split", "c", "c_per_step", "c_1t", "c_2t")
 
 
 def main(argv=None):
@@ -106,6 +108,8 @@ def main(argv=None):
             return jax.vmap(one)(actions)
 
         fns = {"mjx": (rollout, (model, state, actions)),
+               # a new function object: JAX caches a trace per function, not per switch
+               "mjx_stock": (lambda *a: rollout(*a), (model, state, actions)),
                "c": (rollout_c, (model, state, actions)),
                "c_per_step": (per_step_c, (model, state, actions))}
         if mesh is not None and K % mesh.size == 0 and "mjx_split" in args.variants:
@@ -143,6 +147,8 @@ def main(argv=None):
                     row[f"mjx_over_{k}"] = med["mjx"] / med[k]
             if "mjx_split" in med:
                 row["mjx_split_speedup"] = med["mjx"] / med["mjx_split"]
+            if "mjx_stock" in med:
+                row["mjx_over_mjx_stock"] = med["mjx"] / med["mjx_stock"]
         if "c_replay" in med:
             row["c_over_c_replay"] = med["c"] / med["c_replay"]
         rows.append(row)
