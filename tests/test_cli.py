@@ -131,6 +131,7 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert len(mpq["per_seed_final"]) == 2 and mpq["curve_steps"] == [0, 4, 8]
     assert res["config"]["horizon"] == 4 and res["versions"]["jax"]
     assert res["machine"]["planner_devices"] == 2  # the particles were split over 2 devices
+    assert res["machine"]["mjx_small_linalg"] is True  # MJX steps rewritten on a CPU
     assert res["timing"]["mpq_compile_s"] > 0 and res["timing"]["wall_s"] > 0
     rows = (out / "curves.csv").read_text().splitlines()
     assert rows[0].startswith("method,seed,env_step,reward,success_rate,lambda")

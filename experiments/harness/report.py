@@ -105,9 +105,12 @@ def versions():
 
 
 def machine(jax):
+    from mpqjax import small_linalg
     return {"platform": platform.platform(), "processor": platform.processor(),
             "cpu_count": os.cpu_count(), "jax_backend": jax.default_backend(),
-            "devices": [str(d) for d in jax.devices()]}
+            "devices": [str(d) for d in jax.devices()],
+            # MJX steps with small linear algebra as elementwise arithmetic (float rounding)
+            "mjx_small_linalg": small_linalg.enabled()}
 
 
 def csv_text(rows, fields=CSV_FIELDS):
