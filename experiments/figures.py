@@ -56,7 +56,7 @@ def build_parser():
     p.add_argument("--seeds", type=int, default=3, help="training seeds per curve")
     p.add_argument("--no-ppo", action="store_true",
                    help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
-                        "steps per seed at scale 1: about 15 min per seed on a 2-core CPU)")
+                        "steps per seed at scale 1: about 4-5 min per seed on a 2-core CPU)")
     p.add_argument("--physics", choices=("mjx", "c"), default=None,
                    help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread pool) "
                         "[default: the task's: on a CPU mjx for cartpole, c for peg and pen; "
