@@ -238,6 +238,7 @@ def _open(program, args, sub, out, bar, no_progress):
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
     cluster.barrier("program-start")  # every process looks at the folder as it is now
+    store.claim(sub, "program folder")  # also against a run.py --resume of this program alone
     # a program's settings are the figure's: with no checkpoint that passes its digest (e.g.
     # killed between orbax's finalise and the digest) it begins again, the bad ones kept aside
     step = store.newest_good_checkpoint(
@@ -306,6 +307,7 @@ def main(argv=None) -> int:
     try:
         if args.resume:
             out = args.resume
+            store.claim(out)  # before any checkpoint is read, or moved aside
             spec = read_spec(out)
             if store.sealed(out)[0]:
                 raise cli.UsageError(f"--resume {out}: that figure has finished (results.json exists)")

@@ -43,6 +43,7 @@ def main(argv=None) -> int:
     session, created = None, None
     try:
         if args.resume:
+            store.claim(args.resume)  # before any checkpoint is read, or moved aside
             saved, prog, step = store.load_resume(args.resume)
             saved.no_progress = args.no_progress
             # By default the run's own device count, so a resumed run repeats its rounding.

@@ -15,7 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FIG = os.path.join(ROOT, "tests", "tiny_figure.py")  # the horizon panel at H = 8 and 64 only
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
-from test_reliability import _env  # noqa: E402  (the subprocess environment with the test cache)
+from test_reliability import _env, hold_folder  # noqa: E402  (_env: with the test cache)
 
 TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
@@ -80,6 +80,23 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     second = os.path.join(out, "h64", "checkpoints", str(step))
     shutil.copytree(os.path.join(first, str(step)), second)
     os.remove(os.path.join(second, checkpoint.DIGEST))
+    # a folder in use (the run itself, still finishing its block) is refused before its
+    # checkpoints are judged: the digest-less one above is still where it was after this
+    holder = hold_folder(out)
+    try:
+        r = _run("--resume", out, "--no-progress")
+        assert r.returncode == 2 and f"in use by pid {holder.pid}" in r.stderr, r.stderr[-3000:]
+        assert os.path.isdir(second) and not os.path.exists(os.path.join(out, "damaged-checkpoints"))
+    finally:
+        holder.kill()
+        holder.wait()
+    holder = hold_folder(os.path.join(out, "h8"))  # a run.py --resume of one program, say
+    try:
+        r = _run("--resume", out, "--no-progress")
+        assert r.returncode == 2 and "program folder" in r.stderr and "in use" in r.stderr
+    finally:
+        holder.kill()
+        holder.wait()
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "program h64: checkpoint" in r.stderr and "begins again" in r.stderr, r.stderr[-3000:]

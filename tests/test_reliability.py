@@ -94,6 +94,93 @@ def test_sigint_checkpoints_and_exits_cleanly(uninterrupted, tmp_path):
     assert again.returncode == 2 and "has finished" in again.stderr
 
 
+HOLD = """
+import sys, time
+sys.path.insert(0, {experiments!r})
+from harness import store
+store.claim({path!r})
+print("held", flush=True)
+time.sleep(600)
+"""
+
+
+def hold_folder(path):
+    """A process that holds ``path`` (``store.claim``) until killed; returns once it does."""
+    code = HOLD.format(experiments=os.path.join(ROOT, "experiments"), path=path)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_a_folder_in_use_is_refused(uninterrupted, tmp_path):
+    """A --resume (or a new run) on the folder of a run that is still going exits 2 naming the
+    holder, before it reads a checkpoint: it would take the live run's half-written checkpoint
+    for a damaged one and move it away. The lock goes with the process (here: it finishes)."""
+    out = str(tmp_path / "live")
+    proc = _start_and_wait(out, 2)
+    proc.send_signal(signal.SIGSTOP)  # holds the folder, whatever the machine's speed
+    try:
+        r = _run("--resume", out, "--no-progress")
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert f"in use by pid {proc.pid}" in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+        assert not os.path.exists(os.path.join(out, "damaged-checkpoints"))
+        r = _run(*FLAGS, "--out", out)
+        assert r.returncode == 2 and "refusing to overwrite" in r.stderr
+    finally:
+        proc.send_signal(signal.SIGCONT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    assert _results(out) == uninterrupted
+    again = _run("--resume", out)
+    assert again.returncode == 2 and "has finished" in again.stderr
+
+
+def test_second_signal_stops_at_once(uninterrupted, tmp_path):
+    """End to end: two SIGTERMs give exit code 143, no traceback, and a run that resumes from its
+    last good checkpoint to the uninterrupted run's numbers (where the second lands in the block
+    depends on the machine's speed: the handler itself is checked below)."""
+    out = str(tmp_path / "twice")
+    proc = _start_and_wait(out, 2)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143, err[-2000:]
+    assert "Traceback" not in err
+    r = _run("--resume", out, "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _results(out) == uninterrupted
+
+
+SECOND_SIGNAL = """
+import os, signal, sys, time, types
+sys.path.insert(0, {experiments!r})
+from harness import runner
+s = types.SimpleNamespace(stop=None, prog_name="run.py", resume_root=None, out="runs/x")
+runner.install_signal_handlers(s)
+os.kill(os.getpid(), signal.SIGTERM)
+assert s.stop == signal.SIGTERM
+os.kill(os.getpid(), signal.SIGTERM)
+time.sleep(10)
+print("not stopped")
+"""
+
+
+def test_second_signal_handler_exits_with_one_line():
+    """The handler alone, in a process of its own: the first signal asks for a stop after the
+    block, the second exits at once (128 + signum) with one line that says how to resume; it
+    used to raise KeyboardInterrupt: a traceback, then a wait for the running XLA program."""
+    code = SECOND_SIGNAL.format(experiments=os.path.join(ROOT, "experiments"))
+    t0 = time.time()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 143, r.stderr
+    assert time.time() - t0 < 8 and "not stopped" not in r.stdout
+    assert "Traceback" not in r.stderr
+    assert "SIGTERM again: stopped now" in r.stderr
+    assert "python experiments/run.py --resume runs/x" in r.stderr
+
+
 def test_resume_bad_input(tmp_path):
     r = _run("--resume", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "no such folder" in r.stderr

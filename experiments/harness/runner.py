@@ -203,7 +203,13 @@ def install_signal_handlers(session: Session):
 
     def handler(signum, frame):
         if session.stop is not None:
-            raise KeyboardInterrupt
+            # os._exit: a raised KeyboardInterrupt printed a traceback, then the interpreter
+            # waited for the running XLA program anyway. A checkpoint being written now fails
+            # its digest and --resume sets it aside.
+            print(f"{session.prog_name}: {signal.Signals(signum).name} again: stopped now; "
+                  f"resume from the last checkpoint with: {resume_hint(session)}",
+                  file=sys.stderr, flush=True)
+            exit_now(128 + signum)
         session.stop = signum
         print(f"\n{session.prog_name}: {signal.Signals(signum).name}: stopping after the current "
               "block (send it again to stop at once; the last checkpoint is kept)",

@@ -6,6 +6,11 @@
   with one line saying why, and resumes from the newest that passes.
 - Results files are written atomically (temp file, fsync, rename) and sealed by ``SHA256SUMS``
   (the ``sha256sum -c`` format), written last: a finished run is one whose sums match.
+- ``claim`` gives one process at a time a folder (an ``flock`` on ``.lock``, held until it
+  exits, so the kernel frees it even after SIGKILL): a second run, or a ``--resume`` started
+  while the first is still finishing its block, is refused before it reads a checkpoint. Without
+  it that second process would take the first's half-written checkpoint for a damaged one and
+  move it away, and both would write the same files.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from typing import Optional
 from harness.cli import UsageError
 
 SUMS = "SHA256SUMS"
+LOCK = ".lock"
+_held: dict = {}  # realpath -> the open lock file, held for the life of the process
 
 
 def default_out(name: str) -> str:
@@ -40,7 +47,8 @@ def check_out(path: str) -> None:
 
 
 def prepare_out(path: str) -> str:
-    """Creates the (checked) output folder; raises UsageError if it cannot be written."""
+    """Creates the (checked) output folder and claims it for this process (``claim``); raises
+    UsageError if it cannot be written."""
     check_out(path)
     try:
         os.makedirs(path, exist_ok=True)
@@ -49,14 +57,62 @@ def prepare_out(path: str) -> str:
         os.remove(probe)
     except OSError as e:
         raise UsageError(f"--out {path}: cannot write there ({e.strerror})")
+    why = _claim_here(path, "--out")  # prepare_out runs on the main process only
+    if why:
+        raise UsageError(why)
     return path
+
+
+def claim(path: str, flag: str = "--resume") -> None:
+    """Holds ``path`` for this process until it exits; raises UsageError (naming the holder) if
+    another process holds it. Only the main process of a multi-process run holds the lock; every
+    process agrees on the refusal. A folder that does not exist is left to the caller's checks."""
+    from harness import cluster
+    why = _claim_here(path, flag) if cluster.is_main() and os.path.isdir(path) else None
+    if cluster.any_true(why is not None):
+        raise UsageError(why or f"{flag} {path}: the folder is in use (see the main process)")
+
+
+def _claim_here(path: str, flag: str) -> Optional[str]:
+    import fcntl
+    import socket
+    real = os.path.realpath(path)
+    lock_path = os.path.join(real, LOCK)
+    held = _held.pop(real, None)
+    if held is not None:
+        try:  # still the folder's lock file (not one of a folder removed and made again)?
+            if os.fstat(held.fileno()).st_ino == os.stat(lock_path).st_ino:
+                _held[real] = held
+                return None
+        except OSError:
+            pass
+        held.close()
+    try:
+        f = open(lock_path, "a+")
+    except OSError as e:
+        return f"{flag} {path}: cannot write there ({e.strerror})"
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        return (f"{flag} {path}: the folder is in use by {holder}; wait until that run has "
+                "stopped (Ctrl-C checkpoints after its current block) or use another folder")
+    f.seek(0)
+    f.truncate()
+    stamp = _dt.datetime.now().strftime("%Y-%m-%d %H:%M:%S")
+    f.write(f"pid {os.getpid()} on {socket.gethostname()} since {stamp}\n")
+    f.flush()
+    _held[real] = f
+    return None
 
 
 def remove_if_unused(path: str) -> None:
     """After a start that failed: removes ``path`` if nothing worth keeping was written."""
     if not os.path.isdir(path):
         return
-    keep = [n for n in os.listdir(path) if n not in ("tensorboard",)]
+    keep = [n for n in os.listdir(path) if n not in ("tensorboard", LOCK)]
     if not keep:
         shutil.rmtree(path, ignore_errors=True)
 
