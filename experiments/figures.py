@@ -45,6 +45,10 @@ def build_parser():
     p.add_argument("--table", metavar="DIR", default=None,
                    help="print the summary of the finished figure in DIR as a Markdown table "
                         "(after checking its SHA256SUMS), and exit")
+    p.add_argument("--every", type=int, default=None, metavar="STEPS",
+                   help="with --table: also print every MPQ(λ) curve's mean validation reward "
+                        "over seeds at every STEPS env steps and at the last validation "
+                        "(REPRODUCTION.md's per-validation tables are --every 8000)")
     p.add_argument("--redraw", metavar="DIR", default=None,
                    help="rewrite figure.png, results.json and curves.csv of the finished figure "
                         "in DIR (a run folder, with its programs' folders) with this checkout's "
@@ -96,6 +100,8 @@ def parse_sets(items):
 def parse_args(argv):
     args = build_parser().parse_args(argv)
     cli.check_session(args, argv)
+    if args.every is not None and (not args.table or args.every <= 0):
+        raise cli.UsageError("--every takes a positive number of env steps, with --table")
     if args.table or args.redraw:
         if args.name or args.resume:
             raise cli.UsageError("--table and --redraw read a finished figure's own settings; "
@@ -288,11 +294,12 @@ def main(argv=None) -> int:
         if not ok:
             print(f"figures.py: error: --table {args.table}: {why}", file=sys.stderr)
             return 2
-        import json
-        results = json.load(open(os.path.join(args.table, "results.json")))
+        results, rows = figure_report.load_run(args.table)
         print(figure_report.markdown(results), end="")
         if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
             print("\n" + figure_report.hk_markdown(results), end="")
+        if args.every:
+            print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
         return 0
     if args.redraw:
         try:

@@ -116,7 +116,14 @@ def test_redraw_rewrites_a_finished_figure_from_its_programs(uninterrupted, tmp_
     assert r.returncode == 0 and "rewrote" in r.stdout, r.stderr[-3000:]
     assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
     assert _numbers(out) == before  # the same numbers, sealed again
-    assert _run("--table", out).returncode == 0
+    r = _run("--table", out, "--every", "4")
+    assert r.returncode == 0, r.stderr[-3000:]
+    last = r.stdout.strip().splitlines()[-1]  # the decayed λ at H = 64, seeds averaged
+    seeds = [float(l.split(",")[4]) for l in open(os.path.join(out, "curves.csv"))
+             if l.startswith("h64,mpq:") and "→" in l.split(",")[1] and l.split(",")[3] == "8.0"]
+    assert len(seeds) == 2 and last.startswith("| h64: ") and "| 0 | 4 | 8 |" in r.stdout
+    assert last.endswith(f" | {sum(seeds) / 2:.1f} |"), (last, seeds)
+    assert _run("--every", "4").returncode == 2
     shutil.rmtree(os.path.join(out, "h8"))  # a results/ copy has no program folders
     for args, words in [([out], "program h8"), ([str(tmp_path)], "not a figure folder")]:
         r = _run("--redraw", *args)

@@ -92,3 +92,22 @@ def test_hk_grid_table_puts_each_program_in_its_cell():
     assert lines[0].endswith("| K = 10 | K = 30 |") and len(lines) == 4
     assert lines[3] == ("| H = 64 | -641.0 ± 0.5 / -640.8 ± 0.5 / -448.0 / n/a "
                         "| -1921.0 ± 0.5 / -1920.8 ± 0.5 / -448.0 / n/a |")
+
+
+def test_validation_table_means_each_curve_over_seeds():
+    from harness import figure_report
+    summary = [dict(program="h8", method="mpq:λ=1", label="MPQ(λ), λ=1"),
+               dict(program="h64", method="mpq:λ=1", label="MPQ(λ), λ=1")]
+    rows = [dict(program="h8", method="mppi-true", seed=0, env_step=0.0, reward=-1.0)]
+    for seed in (0, 1, 2):
+        for step in (0, 4000, 8000, 12000, 14000):
+            rows.append(dict(program="h8", method="mpq:λ=1", seed=seed, env_step=float(step),
+                             reward=-(step / 1000) - seed))
+        for step in (0, 8000):  # a curve with fewer validations: blank cells
+            rows.append(dict(program="h64", method="mpq:λ=1", seed=seed, env_step=float(step),
+                             reward=float(seed * step)))
+    lines = figure_report.validation_markdown({"summary": summary}, rows, 8000).splitlines()
+    assert lines[0] == "| curve | 0 | 8k | 14k |"  # every 8k, and the last validation
+    assert lines[2] == "| h8: MPQ(λ), λ=1 | -1.0 | -9.0 | -15.0 |"  # seeds 0, 1, 2 averaged
+    assert lines[3] == "| h64: MPQ(λ), λ=1 | 0.0 | 8000.0 |  |"
+    assert len(lines) == 4  # baselines are not learning curves

@@ -316,3 +316,31 @@ def markdown(results) -> str:
             cells.append(pm(r.get("success_final_mean"), r.get("success_final_se")))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def validation_markdown(results, rows, every: int) -> str:
+    """The learning curves of a finished figure as a Markdown table: one row per MPQ(λ) curve,
+    its mean validation reward over seeds at every ``every`` env steps and at the last
+    validation (a cell is blank where the curve has no validation at that step).
+
+    results: the figure's results.json (its summary gives each curve's program and label);
+    rows: curves.csv rows with numbers parsed (``load_run``)."""
+    labels = {(r["program"], r["method"]): r["label"] for r in results["summary"]}
+    curves = {}  # (program, method) -> env_step -> [reward per seed]
+    for r in rows:
+        if r["method"].startswith("mpq") and r["reward"] is not None:
+            curves.setdefault((r["program"], r["method"]), {}).setdefault(
+                int(r["env_step"]), []).append(r["reward"])
+    every_step = sorted({s for c in curves.values() for s in c})
+    if not every_step:
+        return ""
+    steps = [s for s in every_step if s % every == 0 or s == every_step[-1]]
+    several = len({p for p, _ in curves}) > 1
+    head = ["curve"] + [f"{s // 1000:g}k" if s % 1000 == 0 and s else f"{s:,}" for s in steps]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for (program, method), c in curves.items():
+        name = labels.get((program, method), method)
+        cells = [f"{program}: {name}" if several else name]
+        cells += [f"{sum(c[s]) / len(c[s]):.1f}" if s in c else "" for s in steps]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
