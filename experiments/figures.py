@@ -290,11 +290,11 @@ def main(argv=None) -> int:
             sys.stderr.close()
         return 0
     if args.table:
-        ok, why = store.sealed(args.table)
-        if not ok:
-            print(f"figures.py: error: --table {args.table}: {why}", file=sys.stderr)
+        try:  # load_run checks the SHA256SUMS (once) before reading
+            results, rows = figure_report.load_run(args.table)
+        except RuntimeError as e:
+            print(f"figures.py: error: --table {e}", file=sys.stderr)
             return 2
-        results, rows = figure_report.load_run(args.table)
         print(figure_report.markdown(results), end="")
         if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
             print("\n" + figure_report.hk_markdown(results), end="")
