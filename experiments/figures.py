@@ -6,12 +6,15 @@
     python experiments/figures.py fixed-lambda --scale 0.2  # 20k steps: marked as reduced
     python experiments/figures.py --resume runs/fig-decay-h32-<time>
     python experiments/figures.py --redraw runs/fig-decay-h32-<time>   # new plot code, no run
+    python experiments/figures.py fixed-lambda --no-ppo --curves "λ=0.9,λ=0.8" --out runs/a
+    python experiments/figures.py --merge runs/a runs/b --out runs/fig-fixed-lambda  # parts
 
 Each panel (experiments/harness/panels.py) is a list of programs, one per static setting (task,
 H, K); a program's grid of traced values (λ0, λF, b) runs vmapped with the seeds, as one compile.
 Writes figure.png (the panel, mean ± s.e. over seeds), results.json, curves.csv and SHA256SUMS to
 --out, and below it one run folder per program (run.py's files and checkpoints), so a figure
-killed at any point resumes with --resume.
+killed at any point resumes with --resume. A panel too long for one session runs in parts
+(--curves, each with the panel's baselines) that --merge puts together (harness/parts.py).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, cluster, figure_report, panels, runner, store  # noqa: E402
+from harness import cli, cluster, figure_report, panels, parts, runner, store  # noqa: E402
 
 SPEC = "figure.json"
 
@@ -53,6 +56,19 @@ def build_parser():
                    help="rewrite figure.png, results.json and curves.csv of the finished figure "
                         "in DIR (a run folder, with its programs' folders) with this checkout's "
                         "report code, running nothing, and exit")
+    p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
+                   help="put the finished parts of one figure (runs of the same panel and "
+                        "settings with --curves; their folders, or results/ copies that keep "
+                        "their program folders) together into --out, running nothing: each "
+                        "curve from the part that ran it, the baselines from the first part, "
+                        "every part's baselines recorded in results.json; and exit")
+    p.add_argument("--curves", default=None, metavar="LABEL,...",
+                   help="run only these curves of the panel (labels as --list prints them; "
+                        "'lambda' may stand for 'λ' and '->' for '→'), with the panel's MPPI "
+                        "baselines: a part of "
+                        "the figure, said so in every output and the plot's title, for --merge "
+                        "to put together with the others (needs --no-ppo where the panel draws "
+                        "PPO) [default: every curve]")
     p.add_argument("--scale", type=float, default=1.0,
                    help="fraction of the paper's training steps (and so of its validations), "
                         "in (0, 1]; every other setting stays the paper's. Below 1 every output "
@@ -102,10 +118,12 @@ def parse_args(argv):
     cli.check_session(args, argv)
     if args.every is not None and (not args.table or args.every <= 0):
         raise cli.UsageError("--every takes a positive number of env steps, with --table")
-    if args.table or args.redraw:
-        if args.name or args.resume:
-            raise cli.UsageError("--table and --redraw read a finished figure's own settings; "
-                                 "drop the panel name and --resume")
+    if args.table or args.redraw or args.merge:
+        if args.name or args.resume or args.curves:
+            raise cli.UsageError("--table, --redraw and --merge read finished figures' own "
+                                 "settings; drop the panel name, --resume and --curves")
+        if sum(map(bool, (args.table, args.redraw, args.merge))) > 1:
+            raise cli.UsageError("--table, --redraw and --merge: one at a time")
         return args
     if args.list or args.resume:
         if args.name and args.resume:
@@ -119,6 +137,12 @@ def parse_args(argv):
         import mpqjax.envs as envs
         if not envs.known(args.env):
             raise cli.UsageError(envs.unknown_message(args.env))
+    if args.curves is not None:
+        panel = panels.PANELS[args.name]
+        args.curves = parts.parse_curves(args.curves, panel.programs)
+        if panel.ppo and not args.no_ppo:
+            raise cli.UsageError("--curves runs a part of the figure, and parts run without "
+                                 "PPO; add --no-ppo")
     if not 0.0 < args.scale <= 1.0:
         raise cli.UsageError(f"--scale must be in (0, 1], got {args.scale}")
     if args.seeds < 1:
@@ -133,6 +157,7 @@ def print_list():
         print(f"{p.name:<18} {p.paper:<12} {p.observation:<7} {p.env:<9} "
               f"{len(p.programs)} program(s), {n} curve(s)")
         print(f"{'':<18} {p.claim}")
+        print(f"{'':<18} curves: {', '.join(parts.labels(p.programs))}")
 
 
 # ------------------------------------------------------------------------- the figure's settings
@@ -179,7 +204,7 @@ def program_args(panel, program, spec, devices, no_progress):
 
 
 def programs_of(panel, spec):
-    progs = list(panel.programs)
+    progs = parts.select(panel.programs, spec.get("curves"))  # None: the whole panel
     if panel.ppo and spec["ppo"]:
         default = runner.GridPoint(None, 1.0, 1.0, 0.0)
         progs.append(panels.Program("ppo", dict(env=panel.env), (default,), ("ppo",)))
@@ -240,6 +265,44 @@ def redraw(out):
     return figure_report.write(panel, spec, plan, finished, out)
 
 
+def merge(folders, out=None):
+    """Builds the figure that the finished parts in ``folders`` make together in ``out``
+    (default runs/fig-NAME-<time>) from their sealed program files only (harness/parts.py);
+    (its results, out)."""
+    specs = []
+    for f in folders:
+        if not os.path.isdir(f):
+            raise cli.UsageError(f"--merge {f}: no such folder")
+        spec = read_spec(f, "--merge")
+        ok, why = store.sealed(f)
+        if not ok:
+            raise cli.UsageError(f"--merge {f}: not a finished figure ({why})")
+        if spec.get("name") not in panels.PANELS:
+            raise cli.UsageError(f"--merge {f}: unknown panel {spec.get('name')!r}")
+        specs.append(spec)
+    if len(set(map(os.path.realpath, folders))) < len(folders):
+        raise cli.UsageError("--merge: a folder is named twice")
+    panel = panels.PANELS[specs[0]["name"]]
+    out = out or store.default_out(f"fig-{panel.name}")
+    store.check_out(out)
+    spec = parts.merged_spec(specs, folders, parts.labels(panel.programs))
+    plan = [(p, program_args(panel, p, spec, spec.get("devices"), True))
+            for p in programs_of(panel, spec)]
+    finished = {}
+    for p, _ in plan:
+        loaded = [(f, lp) for f in folders
+                  if (lp := parts.load_part_program(f, p.name)) is not None]
+        if not loaded:
+            raise cli.UsageError(f"--merge: no part has program {p.name}'s folder (a results/ "
+                                 "copy must keep its program folders)")
+        finished[p.name] = parts.merge_program(p, loaded)
+    store.prepare_out(out)  # checked: earlier results are never overwritten
+    store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
+    for name, (res, rows) in finished.items():
+        parts.write_program(os.path.join(out, name), res, rows)
+    return figure_report.write(panel, spec, plan, finished, out), out
+
+
 def _open(program, args, sub, out, bar, no_progress):
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
@@ -272,7 +335,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = parse_args(argv)
-        cluster_cfg = (None if args.list or args.table or args.redraw
+        cluster_cfg = (None if args.list or args.table or args.redraw or args.merge
                        else cluster.check(args, bool(args.resume)))
         if cluster_cfg is not None and args.name and not args.no_ppo \
                 and panels.PANELS[args.name].ppo:
@@ -301,6 +364,16 @@ def main(argv=None) -> int:
         if args.every:
             print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
         return 0
+    if args.merge:
+        try:
+            results, out = merge(args.merge, args.out)
+        except cli.UsageError as e:
+            print(f"figures.py: error: {e}", file=sys.stderr)
+            return 2
+        left = results.get("curves")
+        print(f"merged {len(args.merge)} parts into {out}/ ({len(results['summary'])} curves"
+              + (f"; still a part: {', '.join(left)}" if left else "; the whole panel") + ")")
+        return 0
     if args.redraw:
         try:
             results = redraw(args.redraw)
@@ -326,6 +399,8 @@ def main(argv=None) -> int:
                     "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
                     "physics": args.physics,  # None: each task's default
                     "env": args.env}  # None: the panel's own task
+            if args.curves is not None:  # a part of the figure (--merge)
+                spec["curves"] = args.curves
             check_processes(panel, spec)
             for p in programs_of(panel, spec):  # every check before anything compiles
                 program_args(panel, p, spec, args.devices, args.no_progress)

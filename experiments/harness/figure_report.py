@@ -101,6 +101,14 @@ def write(panel, spec, plan, finished, out):
         "versions": next(iter(finished.values()))[0]["versions"],
         "machine": next(iter(finished.values()))[0]["machine"],
     }
+    if spec.get("curves") is not None:  # a part of the figure (figures.py --curves)
+        results["curves"] = list(spec["curves"])
+    if spec.get("parts"):  # put together by figures.py --merge
+        results["parts"] = spec["parts"]
+        for name, (res, _) in finished.items():
+            results["programs"][name]["part_baselines"] = [
+                {k: p.get(k) for k in ("folder", "final_mean", "machine")}
+                for p in res.get("parts", [])]
     results, _ = report.finite_only(results)
     rows = [dict(r, program=name) for name, (_, rs) in finished.items() for r in rs]
     store.write_atomic(os.path.join(out, "curves.csv"), report.csv_text(rows, FIELDS))
@@ -137,9 +145,15 @@ def draw(panel, results, plan, finished, path):
 
 def _title(panel, results):
     import textwrap
+    text = results["protocol"]
+    if results.get("curves"):
+        text += ("; PART of the figure: " + ", ".join(results["curves"])
+                 + " (figures.py --merge puts the parts together)")
+    if results.get("parts"):
+        text += f"; put together from {len(results['parts'])} parts"
     return (f"{panel.paper} ({panel.name}), {results.get('env', panel.env)}: {results['seeds']} seeds, mean ± s.e., "
             f"{results.get('physics', 'mjx')} physics\n"
-            + "\n".join(textwrap.wrap(results["protocol"], 110)))
+            + "\n".join(textwrap.wrap(text, 110)))
 
 
 def _draw_curves(panel, results, plan, finished, plt):
