@@ -285,7 +285,7 @@ def merge(folders, out=None):
     panel = panels.PANELS[specs[0]["name"]]
     out = out or store.default_out(f"fig-{panel.name}")
     store.check_out(out)
-    spec = parts.merged_spec(specs, folders, parts.labels(panel.programs))
+    spec = parts.merged_spec(specs, folders, parts.labels(panel.programs), panel.ppo)
     plan = [(p, program_args(panel, p, spec, spec.get("devices"), True))
             for p in programs_of(panel, spec)]
     finished = {}

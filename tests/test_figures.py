@@ -1,5 +1,6 @@
 """experiments/figures.py run end to end: a tiny figure writes its files, a figure killed mid-way
-resumes to the same numbers, and --redraw rewrites a finished one. (Panels, input checks and the
+resumes to the same numbers, --redraw rewrites a finished one, and a figure run in two parts
+(--curves) merges (--merge) into the whole one. (Panels, input checks and the
 grid program compiled once: test_panels.py.)"""
 
 import json
@@ -130,3 +131,55 @@ def test_redraw_rewrites_a_finished_figure_from_its_programs(uninterrupted, tmp_
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = _run("horizon", "--redraw", out)
     assert r.returncode == 2 and "drop the panel name" in r.stderr
+
+
+def _summary(out):
+    return {(r["program"], r["method"]): r for r in
+            json.load(open(os.path.join(out, "results.json")))["summary"]}
+
+
+def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
+    """Two parts (--curves) of the tiny figure, put together (--merge): every curve and every
+    baseline where the whole figure has it, each curve's numbers its part's, the program the
+    parts share (H = 8, λ = 1 only: the same computation) the whole run's to the bit."""
+    import shutil
+    a, b, whole = (str(tmp_path / n) for n in ("a", "b", "whole"))
+    r = _run("horizon", *TINY, "--curves", "λ 1->0.75", "--out", a)  # H = 64 only
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _run("horizon", *TINY, "--curves", "lambda=1", "--out", b)  # both programs
+    assert r.returncode == 0, r.stderr[-3000:]
+    part = json.load(open(os.path.join(a, "results.json")))
+    assert part["curves"] == ["λ 1→0.75"] and set(part["programs"]) == {"h64"}
+    # a part copied as results/ keeps its program folders without their checkpoints
+    shutil.rmtree(os.path.join(b, "h8", "checkpoints"))
+    r = _run("--merge", b, a, "--out", whole)
+    assert r.returncode == 0 and "the whole panel" in r.stdout, r.stderr[-3000:]
+    for f in ("figure.png", "results.json", "curves.csv", "SHA256SUMS", "figure.json",
+              "h8/results.json", "h64/curves.csv", "h64/SHA256SUMS"):
+        assert os.path.exists(os.path.join(whole, f)), f
+    merged, full = _summary(whole), _summary(uninterrupted)
+    assert list(merged) == list(full)  # the same curves and baselines, in the panel's order
+    for key, row in merged.items():
+        src = _summary(a if key == ("h64", "mpq:λ 1→0.75") else b)[key]
+        assert (row["final_mean"], row["best_mean"]) == (src["final_mean"], src["best_mean"])
+        if key[0] == "h8":
+            assert row["per_seed_best"] == full[key]["per_seed_best"], key
+    res = json.load(open(os.path.join(whole, "results.json")))
+    assert "curves" not in res and [p["folder"] for p in res["parts"]] == [b, a]
+    bases = res["programs"]["h64"]["part_baselines"]
+    assert [p["folder"] for p in bases] == [b, a] and "mppi-true" in bases[1]["final_mean"]
+    r = _run("--table", whole)
+    assert r.returncode == 0 and "λ 1→0.75" in r.stdout and "| h8 |" in r.stdout
+    os.remove(os.path.join(whole, "figure.png"))
+    assert _run("--redraw", whole).returncode == 0  # from the merged program folders
+    assert os.path.getsize(os.path.join(whole, "figure.png")) > 20_000
+    # refused, one line each, nothing written: overlapping parts, a folder twice, a used --out,
+    # a part of another figure
+    for args, words in [([a, uninterrupted], "is in both"), ([a, a], "named twice"),
+                        ([a, "--out", whole], "not empty"),
+                        ([a, str(tmp_path)], "not a figure folder")]:
+        r = _run("--merge", *args)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+            (args, r.stderr)
+    r = _run("--merge", a, "--out", str(tmp_path / "one"))  # a part alone stays a part
+    assert r.returncode == 0 and "still a part: λ 1→0.75" in r.stdout

@@ -45,9 +45,60 @@ def test_list_and_bad_input():
     assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
     for args, words in [(["nope"], "unknown panel"), (["decay-h32", "--scale", "0"], "--scale"),
                         (["decay-h32", "--set", "horizon=3"], "KEY one of"),
-                        ([], "name a panel")]:
+                        ([], "name a panel"),
+                        (["fixed-lambda", "--no-ppo", "--curves", "λ=0.3"], "unknown curve 'λ=0.3'"),
+                        (["fixed-lambda", "--curves", "λ=0.9"], "add --no-ppo"),
+                        (["--merge", "a", "--table", "b"], "one at a time"),
+                        (["--merge", "a", "--curves", "λ=1"], "drop the panel name")]:
         r = _run(*args)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_part_keeps_only_its_curves_and_the_programs_that_have_them():
+    import figures
+    from harness import parts
+    panel = panels.PANELS["horizon"]
+    chosen = parts.parse_curves("λ 1->0.75", panel.programs)
+    assert chosen == ["λ 1→0.75"]
+    progs = figures.programs_of(panel, {"name": "horizon", "ppo": False, "curves": chosen})
+    assert [(p.name, [g.label for g in p.grid]) for p in progs] == [("h64", ["λ 1→0.75"])]
+    both = parts.parse_curves("λ 1→0.75, lambda=1", panel.programs)  # panel order, not asked
+    assert both == ["λ=1", "λ 1→0.75"]
+    assert len(figures.programs_of(panel, {"ppo": False, "curves": both})) == 4
+    assert figures.programs_of(panel, {"ppo": False}) == list(panel.programs)
+
+
+def test_merge_matches_each_parts_biased_baseline_by_its_bias():
+    """Fig. 2c in two parts of one b each: each part's "mppi-biased" (its only b) becomes the
+    merged figure's "mppi-biased:b=..." of that b; MPPI-true comes from the first part."""
+    from harness import parts, report
+    program = parts.select(panels.PANELS["bias"].programs, ["b=-0.9", "b=-0.7"])[0]
+
+    def part(b, true_reward):
+        methods = {"mppi-true": report.summarize("MPPI (true model)", [[true_reward]] * 3, [0],
+                                                 planner_bias=0.0),
+                   "mppi-biased": report.summarize("MPPI (biased model)", [[b * 100]] * 3, [0],
+                                                   planner_bias=b),
+                   f"mpq:b={b:g}": report.summarize(f"MPQ(λ), b={b:g}",
+                                                    [[-300.0, b * 10]] * 3, [0, 4])}
+        rows = [{"method": m, "seed": s, "env_step": 0.0, "reward": 1.0}
+                for m in methods for s in range(3)]
+        return {"methods": methods, "timing": {"mpq_run_s": 10.0}, "config": {}}, rows
+
+    res, rows = parts.merge_program(program, [("A", part(-0.9, -170.0)), ("B", part(-0.7, -171.0))])
+    assert list(res["methods"]) == ["mppi-true", "mppi-biased:b=-0.9", "mppi-biased:b=-0.7",
+                                    "mpq:b=-0.9", "mpq:b=-0.7"]
+    m = res["methods"]
+    assert m["mppi-true"]["final_mean"] == -170.0  # the first part's
+    assert m["mppi-biased:b=-0.7"]["final_mean"] == pytest.approx(-70.0)
+    assert m["mppi-biased:b=-0.7"]["label"] == "MPPI (biased model), b = -0.7"
+    assert m["mpq:b=-0.7"]["final_mean"] == pytest.approx(-7.0)
+    assert [p["final_mean"]["mppi-true"] for p in res["parts"]] == [-170.0, -171.0]
+    assert res["baselines_from"] == ["A", "A", "B"] and res["timing"]["mpq_run_s"] == 20.0
+    assert res["sample_efficiency"]["mpq:b=-0.7"] == 4  # -7 is within 10% of -170
+    assert [r["method"] for r in rows].count("mppi-true") == 3  # once, not from both parts
+    assert sum(r["method"] == "mppi-biased:b=-0.7" for r in rows) == 3
+    assert [g["label"] for g in res["config"]["grid"]] == ["b=-0.9", "b=-0.7"]
 
 
 def test_grid_program_compiles_once_for_all_traced_values():

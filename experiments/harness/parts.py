@@ -8,9 +8,10 @@ parts made on different days or machines combine, and a results/ copy that keeps
 folders is enough.
 
 Every MPQ(λ) curve comes unchanged from the one part that ran it. The baselines are the same
-computation in every part (the same seeds and validation starts, vmapped over seeds only), so
-the merged figure takes them from the first part that has them and records every part's final
-baseline means beside them: on another CPU they can differ by float rounding.
+computation in every part (the same seeds and validation starts; one program over the baselines
+and seeds, so the same batch where the parts have the same baselines), so the merged figure takes
+them from the first part that has them and records every part's final baseline means beside
+them: on another CPU, or beside other baselines, they can differ by float rounding.
 """
 
 from __future__ import annotations
@@ -56,17 +57,18 @@ def select(programs, chosen):
     return out
 
 
-def merged_spec(specs, folders, all_labels):
+def merged_spec(specs, folders, all_labels, ppo_drawn=False):
     """The settings of the figure the parts make together (raises UsageError if they are not
     parts of one figure): theirs, with the union of their curves (no ``curves`` key once it is
-    the whole panel) and ``parts`` naming each part and its curves."""
+    the whole panel) and ``parts`` naming each part and its curves. ``ppo_drawn``: the panel
+    draws PPO's asymptote (a part runs without it)."""
     first = specs[0]
     for spec, folder in zip(specs[1:], folders[1:]):
         for k in SAME:
             if spec.get(k) != first.get(k):
                 raise UsageError(f"--merge: {folder} and {folders[0]} are not parts of one figure "
                                  f"({k}: {spec.get(k)!r} vs {first.get(k)!r})")
-    if first.get("ppo"):
+    if ppo_drawn and first.get("ppo"):  # a whole figure with PPO is no part
         raise UsageError(f"--merge: {folders[0]} runs PPO; parts run without it (--no-ppo)")
     owner = {}
     for spec, folder in zip(specs, folders):
@@ -89,12 +91,23 @@ def merge_program(program, loaded):
     """(results, rows) of one program of the merged figure.
 
     program: the panels.Program with the merged grid; loaded: [(part folder, (results, rows))]
-    of the parts that ran this program, in --merge order."""
-    base_keys = [k for k, _ in runner.baseline_specs(program.methods, program.grid)]
+    of the parts that ran this program, in --merge order. A part's biased-MPPI baseline is
+    matched to the merged one by its planner bias: its key says the bias only where its own grid
+    had several (``runner.baseline_specs``)."""
+    merged_base = runner.baseline_specs(program.methods, program.grid)
+    base_keys = [k for k, _ in merged_base]
     mpq_keys = [runner.mpq_key(p) for p in program.grid] if "mpq" in program.methods else []
     methods, rows, taken, baselines = {}, [], {}, []
     for folder, (res, rs) in loaded:
-        ms = res["methods"]
+        rename = {}
+        for k, m in res["methods"].items():
+            kind = k.split(":")[0]
+            if kind.startswith("mppi"):
+                rename[k] = next((mk for mk, b in merged_base if mk.split(":")[0] == kind
+                                  and b == m.get("planner_bias")), k)
+            else:
+                rename[k] = k
+        ms = {rename[k]: m for k, m in res["methods"].items()}
         baselines.append({"folder": folder, "final_mean": {k: ms[k]["final_mean"]
                                                             for k in base_keys if k in ms},
                           "machine": res.get("machine"), "versions": res.get("versions"),
@@ -103,7 +116,12 @@ def merge_program(program, loaded):
             if k in ms and k not in taken:
                 taken[k] = folder
                 methods[k] = ms[k]
-        rows += [r for r in rs if taken.get(r["method"]) == folder]
+                if k in base_keys:  # the label names b only where the merged figure has several
+                    b = ms[k]["planner_bias"]
+                    methods[k] = dict(ms[k], label=runner.LABELS[k.split(":")[0]]
+                                      + ("" if ":" not in k else f", b = {b:g}"))
+        rows += [dict(r, method=rename.get(r["method"], r["method"])) for r in rs
+                 if taken.get(rename.get(r["method"], r["method"])) == folder]
     missing = [k for k in base_keys + mpq_keys if k not in methods]
     if missing:
         raise UsageError(f"--merge: program {program.name}: no part has {', '.join(missing)}")
