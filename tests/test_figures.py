@@ -141,7 +141,8 @@ def _summary(out):
 def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
     """Two parts (--curves) of the tiny figure, put together (--merge): every curve and every
     baseline where the whole figure has it, each curve's numbers its part's, the program the
-    parts share (H = 8, λ = 1 only: the same computation) the whole run's to the bit."""
+    parts share (H = 8, λ = 1 only: the same computation) the whole run's to the bit, the
+    other (H = 64, its two curves from two parts) the whole run's to rounding."""
     import shutil
     a, b, whole = (str(tmp_path / n) for n in ("a", "b", "whole"))
     r = _run("horizon", *TINY, "--curves", "λ 1->0.75", "--out", a)  # H = 64 only
@@ -162,8 +163,11 @@ def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
     for key, row in merged.items():
         src = _summary(a if key == ("h64", "mpq:λ 1→0.75") else b)[key]
         assert (row["final_mean"], row["best_mean"]) == (src["final_mean"], src["best_mean"])
-        if key[0] == "h8":
+        if key[0] == "h8":  # the same program in part b and in the whole run
             assert row["per_seed_best"] == full[key]["per_seed_best"], key
+        else:  # H = 64's two curves ran in two parts (a batch of one curve, not two): equal
+            # to the bit here, but another CPU may round the smaller batch otherwise
+            assert row["per_seed_best"] == pytest.approx(full[key]["per_seed_best"], rel=1e-3)
     res = json.load(open(os.path.join(whole, "results.json")))
     assert "curves" not in res and [p["folder"] for p in res["parts"]] == [b, a]
     bases = res["programs"]["h64"]["part_baselines"]
