@@ -124,6 +124,12 @@ def parse_args(argv):
                                  "settings; drop the panel name, --resume and --curves")
         if sum(map(bool, (args.table, args.redraw, args.merge))) > 1:
             raise cli.UsageError("--table, --redraw and --merge: one at a time")
+        allowed = {"--table", "--every", "--redraw", "--merge", "--no-progress"} | (
+            {"--out"} if args.merge else set())
+        others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in allowed]
+        if others:
+            raise cli.UsageError(f"--table, --redraw and --merge take the figures' own "
+                                 f"settings; drop {' '.join(others)}")
         return args
     if args.list or args.resume:
         if args.name and args.resume:

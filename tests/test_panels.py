@@ -49,7 +49,9 @@ def test_list_and_bad_input():
                         (["fixed-lambda", "--no-ppo", "--curves", "λ=0.3"], "unknown curve 'λ=0.3'"),
                         (["fixed-lambda", "--curves", "λ=0.9"], "add --no-ppo"),
                         (["--merge", "a", "--table", "b"], "one at a time"),
-                        (["--merge", "a", "--curves", "λ=1"], "drop the panel name")]:
+                        (["--merge", "a", "--curves", "λ=1"], "drop the panel name"),
+                        (["--merge", "a", "--scale", "0.5"], "drop --scale"),
+                        (["--table", "a", "--out", "b"], "drop --out")]:
         r = _run(*args)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
