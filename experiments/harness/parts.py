@@ -16,6 +16,7 @@ them: on another CPU, or beside other baselines, they can differ by float roundi
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 from harness import report, runner, store
@@ -46,7 +47,6 @@ def parse_curves(text: str, programs) -> list[str]:
 def select(programs, chosen):
     """The programs with only the ``chosen`` curves of their grids (None: all); a program left
     with none is dropped, its baselines with it."""
-    import dataclasses
     if chosen is None:
         return list(programs)
     out = []
@@ -99,14 +99,8 @@ def merge_program(program, loaded):
     mpq_keys = [runner.mpq_key(p) for p in program.grid] if "mpq" in program.methods else []
     methods, rows, taken, baselines = {}, [], {}, []
     for folder, (res, rs) in loaded:
-        rename = {}
-        for k, m in res["methods"].items():
-            kind = k.split(":")[0]
-            if kind.startswith("mppi"):
-                rename[k] = next((mk for mk, b in merged_base if mk.split(":")[0] == kind
-                                  and b == m.get("planner_bias")), k)
-            else:
-                rename[k] = k
+        rename = {k: next((mk for mk, b in merged_base if mk.split(":")[0] == k.split(":")[0]
+                           and b == m.get("planner_bias")), k) for k, m in res["methods"].items()}
         ms = {rename[k]: m for k, m in res["methods"].items()}
         baselines.append({"folder": folder, "final_mean": {k: ms[k]["final_mean"]
                                                             for k in base_keys if k in ms},
@@ -117,9 +111,7 @@ def merge_program(program, loaded):
                 taken[k] = folder
                 methods[k] = ms[k]
                 if k in base_keys:  # the label names b only where the merged figure has several
-                    b = ms[k]["planner_bias"]
-                    methods[k] = dict(ms[k], label=runner.LABELS[k.split(":")[0]]
-                                      + ("" if ":" not in k else f", b = {b:g}"))
+                    methods[k] = dict(ms[k], label=runner.baseline_label(k, ms[k]["planner_bias"]))
         rows += [dict(r, method=rename.get(r["method"], r["method"])) for r in rs
                  if taken.get(rename.get(r["method"], r["method"])) == folder]
     missing = [k for k in base_keys + mpq_keys if k not in methods]

@@ -47,6 +47,11 @@ def mpq_key(point: GridPoint) -> str:
     return "mpq" if point.label is None else f"mpq:{point.label}"
 
 
+def baseline_label(key: str, bias: float) -> str:
+    """A baseline's label: it names b where the key does (several b in the grid)."""
+    return LABELS[key.split(":")[0]] + ("" if ":" not in key else f", b = {bias:g}")
+
+
 def baseline_specs(methods, grid) -> list[tuple[str, float]]:
     """[(method key, planner bias)] of the MPPI baselines: the true model once, the biased model
     at every distinct b of the grid."""
@@ -331,7 +336,7 @@ def run_mppi(session: Session, baselines):
     for mi, (m, b) in enumerate(baselines):
         per_seed = [float(r) for r in rewards[mi].mean(axis=-1)]
         per_seed_s = [float(r) for r in successes[mi].mean(axis=-1)]
-        label = LABELS[m.split(":")[0]] + ("" if ":" not in m else f", b = {b:g}")
+        label = baseline_label(m, b)
         out[m] = report.summarize(label, [[r] for r in per_seed], [0],
                                   [[r] for r in per_seed_s] if has_success else None,
                                   planner_bias=float(b),
