@@ -15,12 +15,12 @@ FIG = os.path.join(ROOT, "experiments", "figures.py")
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
 from harness import cli, panels, runner  # noqa: E402
-from test_reliability import _env  # noqa: E402  (the subprocess environment with the test cache)
+import commands  # noqa: E402
 
 
 def _run(*args):
     return subprocess.run([sys.executable, FIG, *args], capture_output=True, text=True,
-                          timeout=900, env=_env())
+                          timeout=900, env=commands.env())
 
 
 @pytest.mark.parametrize("name", sorted(panels.PANELS))
@@ -164,3 +164,18 @@ def test_validation_table_means_each_curve_over_seeds():
     assert lines[2] == "| h8: MPQ(λ), λ=1 | -1.0 | -9.0 | -15.0 |"  # seeds 0, 1, 2 averaged
     assert lines[3] == "| h64: MPQ(λ), λ=1 | 0.0 | 8000.0 |  |"
     assert len(lines) == 4  # baselines are not learning curves
+
+
+def test_off_scale_bottom_cuts_only_isolated_outliers():
+    from harness import figure_report
+    curves = [-677.0, -457.0, -300.0, -171.5, -120.0, -96.0]
+    # one seed collapsing at one validation (Fig. 2a, λ = 0.6, 28k): cut, just below the rest
+    bottom = figure_report.off_scale_bottom(curves + [-2722.0])
+    assert bottom == pytest.approx(-677.0 - 0.12 * (677.0 - 96.0))
+    # two isolated points both go, the lowest first
+    assert figure_report.off_scale_bottom(curves + [-2722.0, -9000.0]) == bottom
+    # nothing isolated: the whole range stays (a start at -677 is data, not an outlier)
+    assert figure_report.off_scale_bottom(curves) is None
+    # a diverged curve that stays low is many low points close together: it stays in range
+    assert figure_report.off_scale_bottom(curves + [-5e4, -5.1e4, -5.2e4]) is None
+    assert figure_report.off_scale_bottom([-1e4, -1.0]) is None  # too few points to judge
