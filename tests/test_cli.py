@@ -7,8 +7,9 @@ import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RUN = os.path.join(ROOT, "experiments", "run.py")
+import commands
+from commands import ROOT, RUN
+
 TINY = ["--steps", "8", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
         "--ppo-steps", "8000", "--ppo-eval-every", "4000", "--physics", "mjx", "--devices", "2",
@@ -27,10 +28,8 @@ RUN_MODULE = _load_run_module()
 
 
 def run(*args, timeout=600):
-    env = dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
-        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
     return subprocess.run([sys.executable, RUN, *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+                          timeout=timeout, env=commands.env())
 
 
 def test_help_explains_every_flag():

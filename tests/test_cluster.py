@@ -13,9 +13,10 @@ import time
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RUN = os.path.join(ROOT, "experiments", "run.py")
-sys.path.insert(0, os.path.join(ROOT, "experiments"))
+import commands
+from commands import RUN
+
+sys.path.insert(0, commands.EXPERIMENTS)
 
 from harness import cli, cluster  # noqa: E402
 
@@ -23,11 +24,6 @@ from harness import cli, cluster  # noqa: E402
 FLAGS = ["--steps", "16", "--eval-every", "4", "--seeds", "3", "--eval-episodes", "2",
          "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
          "--methods", "mpq,mppi-true,mppi-biased", "--physics", "c", "--no-progress"]
-
-
-def _env():
-    return dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
-        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
 
 
 def _free_port():
@@ -39,7 +35,7 @@ def _free_port():
 def _start(args, port, n=2):
     return [subprocess.Popen([sys.executable, RUN, *args, "--coordinator", f"localhost:{port}",
                               "--num-processes", str(n), "--process-id", str(i)],
-                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env=commands.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True) for i in range(n)]
 
 
@@ -117,7 +113,7 @@ def test_supervisor_filter_drops_xla_log_and_flags_its_abort():
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("one") / "run")
-    r = subprocess.run([sys.executable, RUN, *FLAGS, "--out", out], env=_env(),
+    r = subprocess.run([sys.executable, RUN, *FLAGS, "--out", out], env=commands.env(),
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     return _curves(out)
@@ -142,7 +138,7 @@ def test_two_processes_killed_then_resumed_equal_one_process(one_process, tmp_pa
     assert not os.path.exists(os.path.join(out, "results.json"))
 
     # another process count cannot restore the split checkpoints: one clear line, exit 2
-    r = subprocess.run([sys.executable, RUN, "--resume", out, "--no-progress"], env=_env(),
+    r = subprocess.run([sys.executable, RUN, "--resume", out, "--no-progress"], env=commands.env(),
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "started by 2 process(es)" in r.stderr, r.stderr
 

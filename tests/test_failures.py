@@ -12,7 +12,9 @@ import textwrap
 
 import pytest
 
-from test_reliability import FLAGS, RUN, _env
+import commands
+from commands import RUN
+from test_reliability import FLAGS
 
 HOOK = textwrap.dedent("""
     import sys, builtins
@@ -41,7 +43,7 @@ def _run_with(tmp_path, module, func, error, after=0):
     hook_dir.mkdir()
     (hook_dir / "sitecustomize.py").write_text(
         HOOK.format(module=module, func=func, error=error, after=after))
-    env = _env()
+    env = commands.env()
     env["PYTHONPATH"] = str(hook_dir) + os.pathsep + env.get("PYTHONPATH", "")
     # as a user runs it: libraries imported by this test process may have set XLA's log level
     env.pop("TF_CPP_MIN_LOG_LEVEL", None)

@@ -16,7 +16,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FIG = os.path.join(ROOT, "tests", "tiny_figure.py")  # the horizon panel at H = 8 and 64 only
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
-from test_reliability import _env, hold_folder  # noqa: E402  (_env: with the test cache)
+import commands  # noqa: E402
+from test_reliability import hold_folder  # noqa: E402
 
 TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
@@ -25,7 +26,7 @@ TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
 
 def _run(*args):
     return subprocess.run([sys.executable, TINY_FIG, *args], capture_output=True, text=True,
-                          timeout=900, env=_env())
+                          timeout=900, env=commands.env())
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,7 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     from mpqjax import checkpoint
     out = str(tmp_path / "killed")
     proc = subprocess.Popen([sys.executable, TINY_FIG, "horizon", *TINY, "--out", out],
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=commands.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 600
     first = os.path.join(out, "h8", "checkpoints")
     # kill inside the first program, once its first checkpoint is complete (digest written)

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "experiments"))
 
-from test_reliability import FLAGS, RUN, _env, _results, _run, _start_and_wait, uninterrupted  # noqa: F401
+from test_reliability import FLAGS, _results, _run, _start_and_wait, uninterrupted  # noqa: F401
 
 
 @pytest.fixture(scope="module")

@@ -14,23 +14,18 @@ import numpy as np
 import pytest
 
 from mpqjax import evaluate, mppi, train
+import commands
 from toy_env import PointMass
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RUN = os.path.join(ROOT, "experiments", "run.py")
+from commands import ROOT, RUN
 FLAGS = ["--steps", "40", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
          "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
          "--methods", "mpq,mppi-true", "--physics", "c", "--no-progress"]
 
 
-def _env():
-    return dict(os.environ, MPQJAX_CACHE_DIR=os.environ.get(
-        "MPQJAX_TEST_CACHE", os.path.join(ROOT, "tests", ".jax_cache")))
-
-
 def _run(*args):
     return subprocess.run([sys.executable, RUN, *args], capture_output=True, text=True,
-                          timeout=600, env=_env())
+                          timeout=600, env=commands.env())
 
 
 def _latest_checkpoint(out):
@@ -40,7 +35,7 @@ def _latest_checkpoint(out):
 
 
 def _start_and_wait(out, n_checkpoints):
-    proc = subprocess.Popen([sys.executable, RUN, *FLAGS, "--out", out], env=_env(),
+    proc = subprocess.Popen([sys.executable, RUN, *FLAGS, "--out", out], env=commands.env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while _latest_checkpoint(out) < n_checkpoints:
