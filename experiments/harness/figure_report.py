@@ -220,8 +220,8 @@ def off_scale_bottom(values):
 
     The lowest value is an outlier when the gap from it to the next one is larger than the
     range of all the values above it: one seed collapsing at one validation (Fig. 2a, λ = 0.6,
-    28k steps: a seed mean of -2719 among curves between -680 and -96) would otherwise squeeze
-    every curve into a flat line. Repeated from the bottom up, so two such points both go; a
+    28k steps: a curve mean of -2722, one seed at -7964, among points from -677 to -96) would
+    otherwise squeeze every curve into a flat line. Repeated from the bottom up, so two such points both go; a
     curve that diverges and stays low has many low points close together and stays in range."""
     import numpy as np
     v = np.sort(np.asarray([x for x in values if np.isfinite(x)], np.float64))
