@@ -221,8 +221,9 @@ def off_scale_bottom(values):
     The lowest value is an outlier when the gap from it to the next one is larger than the
     range of all the values above it: one seed collapsing at one validation (Fig. 2a, λ = 0.6,
     28k steps: a curve mean of -2722, one seed at -7964, among points from -677 to -96) would
-    otherwise squeeze every curve into a flat line. Repeated from the bottom up, so two such points both go; a
-    curve that diverges and stays low has many low points close together and stays in range."""
+    otherwise squeeze every curve into a flat line. Repeated from the bottom up, so two such
+    points both go; a curve that diverges and stays low has many low points close together and
+    stays in range."""
     import numpy as np
     v = np.sort(np.asarray([x for x in values if np.isfinite(x)], np.float64))
     k = 0
@@ -237,12 +238,12 @@ def off_scale_bottom(values):
 def _mark_off_scale(ax, drawn, baselines):
     """Cut the reward axis above isolated outliers (off_scale_bottom) and mark each cut-off
     seed mean on the bottom edge: a down-triangle in its curve's colour with its value."""
-    import numpy as np
-    bottom = off_scale_bottom([m for _, mean, _ in drawn for m in mean] + list(baselines))
+    values = [m for _, mean, _ in drawn for m in mean] + list(baselines)
+    bottom = off_scale_bottom(values)
     if bottom is None:
         return
     # the top as autoscale would set it without the outliers' s.e. bands (they reach far up)
-    top = max([m for _, mean, _ in drawn for m in mean] + list(baselines))
+    top = max(values)
     ax.set_ylim(bottom=bottom, top=min(ax.get_ylim()[1], top + 0.1 * (top - bottom)))
     for x, mean, color in drawn:
         for xs, m in zip(x, mean):
