@@ -5,18 +5,55 @@ The source lives in the repository's top-level ``envs/`` folder and installs as 
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Optional
 
 from mpqjax.envs.base import PHYSICS, Env, TaskDefaults
 
 _REGISTRY: dict[str, Callable[..., Env]] = {}
+_OPTIONS: dict[str, Callable[[], dict]] = {}
 _CACHE: dict[tuple[str, str], Env] = {}
 
 
-def register(name: str, factory: Callable[..., Env]) -> None:
-    """Adds a task under ``name`` (a factory taking ``physics=``, so heavy models load only when
-    asked for)."""
+def register(name: str, factory: Callable[..., Env],
+             options: Optional[Callable[[], dict]] = None) -> None:
+    """Adds a task under ``name``: a factory taking ``physics=`` (and the task's options as
+    keywords), so heavy models load only when asked for. ``options`` returns the task's options
+    as {key: (valid values, default first)}; they are given as ``name:key=value,key=value``."""
     _REGISTRY[name] = factory
+    if options is not None:
+        _OPTIONS[name] = options
+
+
+def parse(name: str) -> tuple[str, dict]:
+    """``"peg:walls=reading,scoring=reading"`` -> ("peg", {"walls": "reading", ...}).
+
+    Raises ValueError (one line) for options the task does not have or values it does not take.
+    """
+    base, _, rest = name.partition(":")
+    if not rest:
+        return base, {}
+    if base not in _OPTIONS:
+        raise ValueError(f"env {base!r} takes no options (got {name!r})")
+    valid = _OPTIONS[base]()
+    options = {}
+    for item in rest.split(","):
+        key, eq, value = item.partition("=")
+        if not eq or key not in valid or value not in valid[key]:
+            choices = "; ".join(f"{k}={'|'.join(v)}" for k, v in valid.items())
+            raise ValueError(f"env {name!r}: bad option {item!r}; {base} takes {choices}")
+        options[key] = value
+    return base, options
+
+
+def canonical(name: str) -> str:
+    """The task's name with its options sorted and the defaults left out (one cache entry, one
+    results label per task)."""
+    base, options = parse(name)
+    if not options:
+        return base
+    defaults = {k: v[0] for k, v in _OPTIONS[base]().items()}
+    rest = ",".join(f"{k}={v}" for k, v in sorted(options.items()) if defaults[k] != v)
+    return f"{base}:{rest}" if rest else base
 
 
 def names() -> list[str]:
@@ -31,6 +68,12 @@ def known(name: str) -> bool:
     """Whether ``make(name)`` can build it: a registered task, or ``playground:<Name>`` for a
     Playground env when the ``playground`` extra is installed."""
     if name in _REGISTRY:
+        return True
+    if not name.startswith(PLAYGROUND) and ":" in name:
+        try:
+            parse(name)
+        except ValueError:
+            return False
         return True
     if name.startswith(PLAYGROUND):
         from mpqjax.envs import playground
@@ -47,6 +90,11 @@ def unknown_message(name: str) -> str:
                     "'mpqjax[playground]' (or pip install \".[playground]\" in a clone)")
         return (f"unknown Playground env {name[len(PLAYGROUND):]!r}; valid: "
                 f"{', '.join(playground.env_names())}")
+    if ":" in name and name.partition(":")[0] in _REGISTRY:
+        try:
+            parse(name)
+        except ValueError as e:
+            return str(e)
     return (f"unknown env {name!r}; valid names: {', '.join(names())}, or "
             f"{PLAYGROUND}<Name> for a MuJoCo Playground env")
 
@@ -67,12 +115,15 @@ def make(name: str, physics: str = "mjx") -> Env:
         raise KeyError(unknown_message(name))
     if physics not in PHYSICS:
         raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+    if not name.startswith(PLAYGROUND):
+        name = canonical(name)
     if (name, physics) not in _CACHE:
         if name.startswith(PLAYGROUND):
             from mpqjax.envs.playground import PlaygroundTask
             _CACHE[name, physics] = PlaygroundTask(name[len(PLAYGROUND):], physics=physics)
         else:
-            _CACHE[name, physics] = _REGISTRY[name](physics=physics)
+            base, options = parse(name)
+            _CACHE[name, physics] = _REGISTRY[base](physics=physics, **options)
     return _CACHE[name, physics]
 
 
@@ -81,11 +132,24 @@ def _cartpole(physics: str) -> Env:
     return CartpoleSwingup(physics=physics)
 
 
-def _peg(bias: str) -> Callable[..., Env]:
-    def factory(physics: str) -> Env:
+def _peg(bias: str, name: str, preset: Optional[dict] = None) -> Callable[..., Env]:
+    def factory(physics: str, **options: str) -> Env:
         from mpqjax.envs.peg import PegInsertion
-        return PegInsertion(bias, physics=physics)
+        chosen = dict(preset or {}, **options)
+        label = name if not options else f"{name}:" + ",".join(
+            f"{k}={v}" for k, v in sorted(options.items()))
+        return PegInsertion(bias, physics=physics, name=label, **chosen)
     return factory
+
+
+def _peg_options() -> dict:
+    from mpqjax.envs.peg import OPTIONS
+    return OPTIONS
+
+
+def _peg_v0() -> dict:
+    from mpqjax.envs.peg import V0
+    return V0
 
 
 def _pen(physics: str) -> Env:
@@ -95,8 +159,10 @@ def _pen(physics: str) -> Env:
 
 register("cartpole", _cartpole)
 register("pen", _pen)
-register("peg", _peg("sensor"))
-register("peg-mass", _peg("mass"))
+register("peg", _peg("sensor", "peg"), _peg_options)
+register("peg-mass", _peg("mass", "peg-mass"), _peg_options)
+# the earlier peg task whole (results/peg-s1.0): its physics, scoring and walls
+register("peg-v0", lambda physics: _peg("sensor", "peg-v0", _peg_v0())(physics))
 
-__all__ = ["PHYSICS", "PLAYGROUND", "Env", "TaskDefaults", "known", "make", "names",
-           "register"]
+__all__ = ["PHYSICS", "PLAYGROUND", "Env", "TaskDefaults", "canonical", "known", "make",
+           "names", "parse", "register"]

@@ -95,8 +95,9 @@ def physics_steps(model: Any, data: Any, n: int) -> Any:
 class Env(abc.ABC):
     """A task: MJX physics, cost, observation, random starts and how the model is biased.
 
-    Tasks with a success criterion set ``success_steps`` (consecutive steps that ``in_success``
-    must hold for an episode to count as a success); ``None`` means the task reports reward only.
+    Tasks with a success criterion set ``success_steps`` and ``success_rule``: an episode is a
+    success when ``in_success`` holds in ``success_steps`` consecutive steps ("consecutive") or in
+    that many steps anywhere in it ("count"); ``None`` means the task reports reward only.
     ``bias_range`` = (low, high) is the valid range of the bias factor b (low excluded when it
     would zero a mass; ``None`` = unbounded) and ``bias_meaning`` says what b does, for the CLI.
     """
@@ -109,6 +110,7 @@ class Env(abc.ABC):
     action_high: np.ndarray
     defaults: TaskDefaults
     success_steps: Optional[int] = None
+    success_rule: str = "consecutive"  # or "count" (mpqjax.evaluate.succeeded)
     substeps: int = 1  # MuJoCo steps per control step (for benchmarks against C MuJoCo)
     bias_range: tuple[Optional[float], Optional[float]] = (-1.0, None)
     bias_low_inclusive: bool = False

@@ -27,13 +27,15 @@ def validation_starts(env: Any, num_episodes: int, seed: int = VALIDATION_SEED) 
 
 
 class EvalResult(NamedTuple):
-    """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs; success: [E] bool,
-    the task's success condition held for ``env.success_steps`` consecutive steps (all False for a
-    task without one)."""
+    """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs; success: [E] bool
+    (see ``succeeded``; all False for a task without a success condition); ess: [E] the mean over
+    the episode's steps of the planner's effective sample size 1 / sum_k w_k^2 (NaN for a
+    controller without sample weights, e.g. a PPO policy)."""
 
     reward: jax.Array
     cost: jax.Array
     success: jax.Array
+    ess: jax.Array
 
 
 def longest_run(flags: jax.Array) -> jax.Array:
@@ -49,7 +51,22 @@ def longest_run(flags: jax.Array) -> jax.Array:
     return best
 
 
-# A controller for validation: (key, controller_state, env_state) -> (action, controller_state).
+def succeeded(env: Any, flags: jax.Array) -> jax.Array:
+    """[..., L] per-step success flags -> [...] bool, by the task's rule: ``env.success_rule``
+    "consecutive" (default: ``env.success_steps`` steps in a row) or "count" (at least
+    ``env.success_steps`` steps anywhere in the episode). False for a task without success."""
+    if getattr(env, "success_steps", None) is None:
+        return jnp.zeros(flags.shape[:-1], bool)
+    rule = getattr(env, "success_rule", "consecutive")
+    if rule == "count":
+        return jnp.sum(flags, axis=-1) >= env.success_steps
+    if rule != "consecutive":
+        raise ValueError(f"success_rule must be 'consecutive' or 'count', got {rule!r}")
+    return longest_run(flags) >= env.success_steps
+
+
+# A controller for validation: (key, controller_state, env_state) -> (action, controller_state),
+# or (action, controller_state, ess) for a sampling planner that reports its weights' ESS.
 Controller = Callable[[chex.PRNGKey, Any, Any], tuple[jax.Array, Any]]
 
 
@@ -63,29 +80,31 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
       true_model: the world the actions are executed in.
       starts: start states, leaves [E, ...].
       episode_length: L steps per episode.
-      controller: ``(key, c_state, s) -> (action [A], c_state)``.
+      controller: ``(key, c_state, s) -> (action [A], c_state)``, or ``(action, c_state, ess
+        [])`` to report a planner's effective sample size.
       controller_state: its initial state (shared by every episode), e.g. the planner's warm start.
     Returns:
-      ``EvalResult`` with reward [E], cost [E, L] and success [E]; success is judged on the states
-      reached after each action (s_1 .. s_L).
+      ``EvalResult`` with reward [E], cost [E, L], success [E] and ess [E]; success is judged on
+      the states reached after each action (s_1 .. s_L).
     """
     num = jax.tree.leaves(starts)[0].shape[0]
 
     def episode(k, s0):
         def body(carry, k_t):
             s, c_state = carry
-            action, c_state = controller(k_t, c_state, s)
+            out = controller(k_t, c_state, s)
+            action, c_state = out[:2]
+            ess = out[2] if len(out) > 2 else jnp.float32(jnp.nan)
             s, cost = env.step(true_model, s, action)
-            return (s, c_state), (cost, env.in_success(true_model, s))
+            return (s, c_state), (cost, env.in_success(true_model, s), ess)
 
-        _, (costs, flags) = jax.lax.scan(body, (s0, controller_state),
-                                         jax.random.split(k, episode_length))
-        return costs, flags
+        _, (costs, flags, ess) = jax.lax.scan(body, (s0, controller_state),
+                                              jax.random.split(k, episode_length))
+        return costs, flags, ess
 
-    costs, flags = jax.vmap(episode)(jax.random.split(key, num), starts)
-    needed = env.success_steps if env.success_steps is not None else episode_length + 1
+    costs, flags, ess = jax.vmap(episode)(jax.random.split(key, num), starts)
     return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs,
-                      success=longest_run(flags) >= needed)
+                      success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1))
 
 
 def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
@@ -98,9 +117,9 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
     """
 
     def planner(k, plan_state, s):
-        action, plan_state, _ = mppi.plan(k, config, params, plan_state, planner_model, s,
-                                          mppi.planner_dynamics(env), q_fn)
-        return action, plan_state
+        action, plan_state, info = mppi.plan(k, config, params, plan_state, planner_model, s,
+                                             mppi.planner_dynamics(env), q_fn)
+        return action, plan_state, info.ess
 
     return run_controller(key, env, true_model, starts, episode_length, planner,
                           mppi.init(config))

@@ -197,6 +197,7 @@ class BlockMetrics(NamedTuple):
     eval_reward: jax.Array  # [E]
     eval_success: jax.Array  # [E] bool (all False for a task without a success criterion)
     eval_lambda: jax.Array  # []
+    eval_ess: jax.Array  # [E] the planner's mean effective sample size over each episode
     step: jax.Array  # [] env steps taken when validating
 
 
@@ -407,7 +408,7 @@ class Trainer:
         result = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
                                starts)
         return state, BlockMetrics(train_mean, train_max, result.reward, result.success, lam,
-                                   state.step)
+                                   result.ess, state.step)
 
     def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
         """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.

@@ -13,7 +13,9 @@ import mpqjax.envs as envs
 from mpqjax import c_physics, mppi
 from mpqjax.envs import peg as peg_mod
 
-TASKS = ("cartpole", "peg-mass", "pen")
+# the peg's earlier model: the C backend's mechanics through a contact it reaches in a few steps
+# (test_peg checks the authors' model against mj_step and MJX)
+TASKS = ("cartpole", "peg-mass:model=v0", "pen")
 
 
 def _actions(name, env, steps, seed=0):
@@ -28,7 +30,7 @@ def _actions(name, env, steps, seed=0):
 
 def _start(name, env, model):
     if name.startswith("peg"):
-        q = jnp.asarray(peg_mod.START_QPOS)
+        q = jnp.asarray(env.geometry.start_qpos, jnp.float32)
         hole = jnp.array([0.65, 0.0, -0.9], jnp.float32)
         return peg_mod.PegState(q, jnp.zeros(7), hole, hole, env._tip(model, q),
                                 jax.random.PRNGKey(0))
@@ -84,7 +86,7 @@ def test_c_rollout_equals_mj_step_on_the_biased_model(tasks, name):
         d = mujoco.MjData(m)
         d.qpos[:], d.qvel[:] = np.asarray(s0.qpos), np.asarray(s0.qvel)
         if name.startswith("peg"):
-            d.mocap_pos[0] = np.asarray(s0.hole)
+            d.mocap_pos[:] = np.asarray(env.mocap(s0.hole))
         contacts, ref_q, ref_v = 0, [], []
         for a in acts:
             d.ctrl[:] = _ctrl(name, env, a)
@@ -106,7 +108,7 @@ def test_c_rollout_equals_mj_step_on_the_biased_model(tasks, name):
 
 
 @pytest.mark.parametrize("name, atol_q, vel_frac", [
-    ("cartpole", 1e-5, 1e-5), ("peg-mass", 2e-3, 0.05), ("pen", 5e-3, 0.05)])
+    ("cartpole", 1e-5, 1e-5), ("peg-mass:model=v0", 2e-3, 0.05), ("pen", 5e-3, 0.05)])
 def test_c_step_matches_the_mjx_backend(tasks, name, atol_q, vel_frac):
     """From every state of an MJX trajectory (biased model, contacts included), one control step
     of each backend: within the task tests' MJX-vs-C tolerances (test_peg, test_pen). All T

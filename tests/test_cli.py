@@ -1,5 +1,7 @@
 """experiments/run.py as a user meets it: --help, bad input (one line, exit 2), a tiny real run."""
 
+import csv
+import io
 import json
 import os
 import subprocess
@@ -159,7 +161,11 @@ def test_tiny_peg_run_reports_success_rate(tmp_path):
         assert 0.0 <= rate <= 1.0
     assert res["methods"]["mppi-biased"]["planner_bias"] == -1.0  # the noiseless-sensor model
     assert res["physics"] == "c" and res["config"]["physics"] == "c"
-    rows = (out / "curves.csv").read_text().splitlines()
-    assert all(row.split(",")[4] != "" for row in rows[1:])  # success_rate filled in
+    assert res["task_options"] == {"scoring": "true-hole", "walls": "true-hole",
+                                   "model": "authors", "success": "count"}
+    rows = list(csv.DictReader(io.StringIO((out / "curves.csv").read_text())))
+    assert all(row["success_rate"] != "" for row in rows)
+    # every method's validation logs its planner's effective sample size, in [1, K]
+    assert all(1.0 <= float(row["val_ess"]) <= 4.0 for row in rows)
     assert "final success" in r.stdout
     assert (out / "curves.png").stat().st_size > 10_000

@@ -96,6 +96,7 @@ def write(panel, spec, plan, finished, out):
         "programs": {p.name: {"settings": {k: getattr(a, k) for k in (
             "env", "horizon", "particles", "steps", "eval_every", "eval_episodes",
             "episode_length", "seeds")}, "grid": [g.as_dict() for g in p.grid],
+            "task_options": getattr(envs.make(a.env), "options", None),
             "folder": p.name} for p, a in plan},
         "summary": summary_rows(plan, finished), "timing": timing,
         "versions": next(iter(finished.values()))[0]["versions"],

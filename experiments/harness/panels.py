@@ -115,6 +115,26 @@ PANELS = {p.name: p for p in [
 ]}
 
 
+# Fig. 3c-d's screening (peg-fidelity): the earlier task, the authors', and each of the earlier
+# choices alone, at 24k steps (figures.py peg-screen --scale 0.32) with λ on the paper's 75k
+# schedule cut there: 1 / (1 + (1 / 0.85 - 1) sqrt(24 / 75)) = 0.9092. Every program counts
+# success the authors' way, so that success rates compare across them.
+PEG_SCREEN = (
+    ("v0", "peg:model=v0,scoring=reading,walls=reading", "the earlier task"),
+    ("v0-physics", "peg:model=v0", "the earlier physics, the authors' semantics"),
+    ("authors", "peg", "the authors' task"),
+    ("scoring-only", "peg:scoring=reading", "the authors' physics, scored against the reading"),
+    ("walls-only", "peg:walls=reading", "the authors' physics, the planner's walls at the reading"),
+)
+PANELS["peg-screen"] = Panel(
+    "peg-screen", "Fig. 3c, 3d (screening)", "O3",
+    "which of the earlier peg task's choices (scoring against the reading, the planner's walls at "
+    "the reading, the earlier physics) decided its verdict that MPQ(λ) never passes biased MPPI",
+    "peg",
+    tuple(Program(name, dict(env=env), (decay(0.9092, bias=-1.0, label=name),))
+          for name, env, _ in PEG_SCREEN))
+
+
 def scaled_steps(total: int, eval_every: int, scale: float) -> int:
     """Training steps at ``scale`` of ``total``: whole validation intervals, at least one."""
     return max(1, round(scale * total / eval_every)) * eval_every

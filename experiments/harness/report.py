@@ -15,8 +15,10 @@ import platform
 
 from harness import store
 
+# ess: the planner's effective sample size 1 / sum w^2 over a block's training steps (mean);
+# val_ess: the same over a validation's planning steps (every method, baselines included)
 CSV_FIELDS = ["method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss", "ess",
-              "train_cost", "flags"]
+              "val_ess", "train_cost", "flags"]
 
 
 def mean_se(values):
@@ -141,7 +143,8 @@ def build_results(session, jax):
                   filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
                   value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
-    results = {"env": args.env, "config": config, "versions": versions(),
+    results = {"env": args.env, "task_options": getattr(s.env, "options", None),
+               "config": config, "versions": versions(),
                "physics": getattr(args, "physics", "mjx"),
                "machine": dict(machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
                "methods": methods, "timing": prog["timing"]}

@@ -331,6 +331,7 @@ def run_mppi(session: Session, baselines):
     prog["timing"]["mppi_run_s"] = time.perf_counter() - t0  # [M, S, E]
     s.units(model_steps_validation(args, len(baselines) * len(s.seeds)))
     rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
+    ess = np.asarray(result.ess, np.float64).mean(axis=-1)  # [M, S]
     has_success = s.env.success_steps is not None
     out = {}
     for mi, (m, b) in enumerate(baselines):
@@ -347,7 +348,8 @@ def run_mppi(session: Session, baselines):
             print(f"{label}: validation reward "
                   f"{report.fmt(out[m]['final_mean'], out[m]['final_se']).strip()}{extra}", flush=True)
         for si, seed in enumerate(s.seeds):
-            row = {"method": m, "seed": seed, "env_step": 0, "reward": per_seed[si], "lambda": 1.0}
+            row = {"method": m, "seed": seed, "env_step": 0, "reward": per_seed[si], "lambda": 1.0,
+                   "val_ess": float(ess[mi, si])}
             if has_success:
                 row["success_rate"] = per_seed_s[si]
             prog["rows"].append(row)
@@ -363,7 +365,8 @@ def _block_record(metrics):
     return {"step": int(np.max(metrics.step)), "reward": traj_mean(metrics.eval_reward),
             "success": traj_mean(metrics.eval_success),
             "lambda": traj_mean(metrics.eval_lambda), "q_loss": traj_mean(metrics.train.loss),
-            "ess": traj_mean(metrics.train.ess), "train_cost": traj_mean(metrics.train.cost),
+            "ess": traj_mean(metrics.train.ess), "val_ess": traj_mean(metrics.eval_ess),
+            "train_cost": traj_mean(metrics.train.cost),
             "invalid_particles": traj_mean(metrics.train.invalid),
             "all_invalid_steps": traj_mean(metrics.train.all_invalid)}
 
@@ -501,6 +504,8 @@ def mpq_rows(prog):
                        "reward": h["reward"][i], "lambda": h["lambda"][i],
                        "q_loss": h["q_loss"][i], "ess": h["ess"][i],
                        "train_cost": h["train_cost"][i]}
+                if "val_ess" in h:  # validations recorded before it was logged have none
+                    row["val_ess"] = h["val_ess"][i]
                 if prog.get("has_success"):
                     row["success_rate"] = h["success"][i]
                 rows.append(row)
