@@ -35,7 +35,8 @@ import os
 import sys
 import time
 
-PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-mass": (100, 20), "pen": (100, 32)}
+PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-v0": (100, 20), "peg-mass": (100, 20),
+         "pen": (100, 32)}
 VARIANTS = ("mjx", "mjx_stock", "mjx_split", "c", "c_per_step", "c_1t", "c_2t")
 
 

@@ -20,7 +20,11 @@ instead of the 193 broad-phase slots of the shipped model.
   before the action.
 - Observation (45): hand qpos (24), pen position (3), pen velocity (6), pen axis, goal, pen
   position - desired position, pen axis - goal.
-- Success: sim > 0.95 for at least 20 consecutive steps (the paper's criterion).
+- Success (DAPG's ``evaluate_success``): the goal achieved, dist < 0.075 and sim > 0.95, in more
+  than 20 steps of the episode, not necessarily consecutive (``success_rule="count"``, 21).
+  The paper's "for at least 20 steps" is this count.
+- Episodes run their 75 steps: DAPG's pen-v0 also ends one when the pen drops (height < 0.075),
+  gymnasium-robotics' port does not, and the authors' planner code runs fixed-length episodes.
 - Bias (the authors' configuration): the pen's mass, inertia and friction x (1 + b), default b = 1
   (``body_mass``, ``body_inertia`` of the pen, ``body_subtreemass`` of the pen and the world,
   ``pair_friction`` of every pair, all of which involve the pen, and the pen's ``geom_friction``).
@@ -174,7 +178,8 @@ class InHandPen(Env):
     obs_dim = 45
     action_dim = 24
     episode_length = 75
-    success_steps = 20
+    success_steps = 21  # DAPG: more than 20 steps with the goal achieved
+    success_rule = "count"
     substeps = SUBSTEPS
     bias_meaning = "the planner's pen mass, inertia and friction x (1 + b)"
     action_low = -np.ones(24, np.float32)
@@ -287,6 +292,9 @@ class InHandPen(Env):
                                 pos - DESIRED_POS, axis - state.goal])
 
     def in_success(self, model: mjx.Model, state: PenState) -> jax.Array:
-        """Pen axis . goal > 0.95 (the paper's orientation criterion)."""
+        """DAPG's goal_achieved: the pen within 0.075 of its desired position and its axis . goal
+        > 0.95."""
         del model
-        return jnp.dot(self.pen_pose(state)[1], state.goal) > 0.95
+        pos, axis = self.pen_pose(state)
+        return (jnp.sqrt(jnp.sum((pos - DESIRED_POS) ** 2)) < 0.075) & (
+            jnp.dot(axis, state.goal) > 0.95)

@@ -12,6 +12,11 @@ One training step at real time t, state s_t:
 5. ``updates_per_step`` Adam steps on ``(y - Qhat(s, a))^2`` (eq. 12) over minibatches, once the buffer
    holds a batch.
 
+With ``normalize_obs=True`` Qhat reads each observation standardised by the running mean and
+standard deviation of every true-world observation seen so far (Brax's ``running_statistics``,
+updated once per real step before planning, frozen during validation); the buffer keeps raw
+observations, normalised with the current statistics whenever Qhat reads them.
+
 With ``exact_targets=True`` the buffer keeps (s, a, c, s', warm start at s') instead and every
 minibatch target is recomputed as in Alg. 1 line 10, ``y = c + gamma min_phi Q^lam(s', .)``, by
 running the planner from each s' with the current Qhat and lambda (B times the planning cost).
@@ -29,6 +34,7 @@ from typing import Any, NamedTuple, Optional
 import chex
 import jax
 import jax.numpy as jnp
+from brax.training.acme import running_statistics
 
 from mpqjax import buffer as replay
 from mpqjax import evaluate as evaluation
@@ -55,6 +61,8 @@ class TrainConfig:
       use_q: False gives plain MPPI (Qhat = 0, lambda = 1): the baselines.
       exact_targets: recompute targets by planning from each sampled s' (Alg. 1) instead of
         storing the planner's value (the practical modification).
+      normalize_obs: Qhat's input standardised by running observation statistics (module
+        docstring); off in the paper.
     """
 
     mppi: mppi.MPPIConfig
@@ -68,6 +76,7 @@ class TrainConfig:
     episode_length: int = 100
     use_q: bool = True
     exact_targets: bool = False
+    normalize_obs: bool = False
 
     def __post_init__(self):
         check_positive_ints("TrainConfig", self, (
@@ -158,7 +167,8 @@ class Pending(NamedTuple):
 
 
 class TrainState(NamedTuple):
-    """Everything a run carries between steps (one training seed)."""
+    """Everything a run carries between steps (one training seed). ``obs_stats``: Brax's
+    ``RunningStatisticsState`` of the observations with ``normalize_obs``, else None."""
 
     key: jax.Array
     q: q_network.QTrainState
@@ -168,6 +178,7 @@ class TrainState(NamedTuple):
     pending: Pending
     episode_step: jax.Array
     step: jax.Array
+    obs_stats: Any = None
 
 
 class StepMetrics(NamedTuple):
@@ -259,12 +270,19 @@ class Trainer:
             discount=hparams.discount, lambda_=lambda_, action_low=self.env.action_low,
             action_high=self.env.action_high)
 
-    def q_fn(self, q_params: Any) -> Optional[mppi.QFn]:
+    def normalize(self, obs: jax.Array, obs_stats: Any) -> jax.Array:
+        """Qhat's input: obs [..., O] as is, or standardised by ``obs_stats`` (normalize_obs)."""
+        if obs_stats is None:
+            return obs
+        return running_statistics.normalize(obs, obs_stats)
+
+    def q_fn(self, q_params: Any, obs_stats: Any = None) -> Optional[mppi.QFn]:
         """Qhat as the planner's ``(model, s, a) -> q``, or None for plain MPPI."""
         if not self.config.use_q:
             return None
         network, env = self.network, self.env
-        return lambda model, s, a: network.apply(q_params, env.observe(model, s), a)
+        return lambda model, s, a: network.apply(
+            q_params, self.normalize(env.observe(model, s), obs_stats), a)
 
     # ----------------------------------------------------------------- API
     def init(self, key: chex.PRNGKey, hparams: HParams) -> TrainState:
@@ -282,10 +300,15 @@ class Trainer:
                                  mppi.init(cfg.mppi).mean)
         else:
             example = Transition(obs, action, zero, zero)
+        obs_stats = None
+        if cfg.normalize_obs:
+            obs_stats = running_statistics.init_state(
+                jax.ShapeDtypeStruct((env.obs_dim,), jnp.float32))
         return TrainState(
             key=k_run, q=q, buffer=replay.init(example, cfg.buffer_size), env_state=env_state,
             plan_state=mppi.init(cfg.mppi), pending=Pending(obs, action, zero, jnp.array(False)),
-            episode_step=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32))
+            episode_step=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32),
+            obs_stats=obs_stats)
 
     def train_step(self, state: TrainState, hparams: HParams) -> tuple[TrainState, StepMetrics]:
         """One real step: plan (biased model), store target, act (true world), update Qhat."""
@@ -294,10 +317,13 @@ class Trainer:
         key, k_plan, k_reset, k_update = jax.random.split(state.key, 4)
         lam = self.lambda_at(state.step, hparams)
         params = self.mppi_params(hparams, lam)
-        action, plan_state, info = mppi.plan(k_plan, cfg.mppi, params, state.plan_state,
-                                             biased_model, state.env_state,
-                                             mppi.planner_dynamics(env), self.q_fn(state.q.params))
         obs = env.observe(true_model, state.env_state)
+        obs_stats = state.obs_stats
+        if obs_stats is not None:
+            obs_stats = running_statistics.update(obs_stats, obs)
+        action, plan_state, info = mppi.plan(
+            k_plan, cfg.mppi, params, state.plan_state, biased_model, state.env_state,
+            mppi.planner_dynamics(env), self.q_fn(state.q.params, obs_stats))
         next_env_state, cost = env.step(true_model, state.env_state, action)
         done = state.episode_step + 1 >= cfg.episode_length
 
@@ -315,7 +341,8 @@ class Trainer:
         q_state = state.q
         loss = target_abs = jnp.zeros((), jnp.float32)
         if cfg.use_q:
-            q_state, loss, target_abs = self._update_q(k_update, q_state, buffer, hparams, lam)
+            q_state, loss, target_abs = self._update_q(k_update, q_state, buffer, hparams, lam,
+                                                       obs_stats)
 
         # Time limit: start a new episode from a random state with a fresh warm start.
         reset_state = env.reset(k_reset, true_model)
@@ -326,12 +353,12 @@ class Trainer:
             plan_state=select(mppi.init(cfg.mppi), plan_state),
             pending=Pending(obs, action, cost, jnp.logical_not(done)),
             episode_step=jnp.where(done, 0, state.episode_step + 1),
-            step=state.step + 1)
+            step=state.step + 1, obs_stats=obs_stats)
         return new_state, StepMetrics(loss, lam, info.value, info.ess, cost, target_abs,
                                       info.invalid.astype(jnp.float32),
                                       info.all_invalid.astype(jnp.float32))
 
-    def _update_q(self, key, q_state, buffer, hparams, lam):
+    def _update_q(self, key, q_state, buffer, hparams, lam, obs_stats=None):
         cfg = self.config
 
         def one_update(q, k):
@@ -340,8 +367,10 @@ class Trainer:
             target = batch.target
             if cfg.exact_targets:
                 target = batch.cost + hparams.discount * self._planned_values(
-                    k_target, q.params, batch.next_state, batch.next_mean, hparams, lam)
-            q, loss = q_network.update(q, self.network, batch.obs, batch.action, target)
+                    k_target, q.params, batch.next_state, batch.next_mean, hparams, lam,
+                    obs_stats)
+            q, loss = q_network.update(q, self.network, self.normalize(batch.obs, obs_stats),
+                                       batch.action, target)
             return q, (loss, jnp.max(jnp.abs(target)))
 
         def run(q):
@@ -352,11 +381,11 @@ class Trainer:
         zero = jnp.zeros((), jnp.float32)
         return jax.lax.cond(buffer.size >= cfg.batch_size, run, lambda q: (q, zero, zero), q_state)
 
-    def _planned_values(self, key, q_params, states, means, hparams, lam):
+    def _planned_values(self, key, q_params, states, means, hparams, lam, obs_stats=None):
         """V(s') by planning from each state of a batch (Alg. 1 line 10). Returns [B]."""
         _, biased_model = self.models(hparams)
         params = self.mppi_params(hparams, lam)
-        q_fn = self.q_fn(q_params)
+        q_fn = self.q_fn(q_params, obs_stats)
 
         def value(k, s, mean):
             _, _, info = mppi.plan(k, self.config.mppi, params, mppi.MPPIState(mean),
@@ -367,14 +396,14 @@ class Trainer:
         return jax.lax.stop_gradient(jax.vmap(value)(keys, states, means))
 
     def evaluate(self, key: chex.PRNGKey, q_params: Any, lambda_: jax.Array, hparams: HParams,
-                 starts: Any) -> evaluation.EvalResult:
-        """Validation episodes (reward [E], success [E]) from the fixed starts, planning on the
-        biased model with lambda frozen. (MPPI-true is this with ``hparams.bias = 0``: the biased
-        model is then the true one.)"""
+                 starts: Any, obs_stats: Any = None) -> evaluation.EvalResult:
+        """Validation episodes (reward [E], success [E], ess [E]) from the fixed starts, planning
+        on the biased model with lambda (and the observation statistics) frozen. (MPPI-true is
+        this with ``hparams.bias = 0``: the biased model is then the true one.)"""
         true_model, biased_model = self.models(hparams)
         result = evaluation.run_episodes(
             key, self.env, self.config.mppi, self.mppi_params(hparams, lambda_), true_model,
-            biased_model, starts, self.config.episode_length, self.q_fn(q_params))
+            biased_model, starts, self.config.episode_length, self.q_fn(q_params, obs_stats))
         return result
 
     def train_block(self, state: TrainState, hparams: HParams, starts: Any,
@@ -406,7 +435,7 @@ class Trainer:
         # training trajectory does not depend on how often it is validated.
         lam = self.lambda_at(state.step, hparams)
         result = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
-                               starts)
+                               starts, state.obs_stats)
         return state, BlockMetrics(train_mean, train_max, result.reward, result.success, lam,
                                    result.ess, state.step)
 

@@ -129,7 +129,7 @@ def test_bias_scales_pen_mass_inertia_friction(pen):
     assert float(biased.body_subtreemass[0]) == pytest.approx(m.body_subtreemass[0] + m.body_mass[p], rel=1e-5)
 
 
-def test_success_is_orientation_within_threshold(pen):
+def test_success_is_dapgs_goal_achieved_in_more_than_20_steps(pen):
     env = pen[0]
     model = env.nominal_model()
     s = env.reset(jax.random.PRNGKey(3), model)
@@ -140,4 +140,7 @@ def test_success_is_orientation_within_threshold(pen):
     for angle, inside in ((0.30, True), (0.33, False)):  # cos 0.30 = 0.955, cos 0.33 = 0.946
         goal = jnp.cos(angle) * axis + jnp.sin(angle) * side
         assert bool(env.in_success(model, s._replace(goal=goal))) == inside
-    assert env.success_steps == 20
+    # and the pen near its desired position: 10 cm off in x, aligned, is no success
+    away = s._replace(goal=axis, qpos=s.qpos.at[24].add(0.1))
+    assert not bool(env.in_success(model, away))
+    assert env.success_rule == "count" and env.success_steps == 21

@@ -127,6 +127,32 @@ def test_exact_targets_recompute_by_planning():
     assert float(m.loss) > 0 and np.isfinite(float(m.loss))
 
 
+def test_normalized_observations_use_the_running_statistics():
+    """normalize_obs: the statistics are those of every true-world observation seen (NumPy mean
+    and std of the states stepped through), Qhat reads (obs - mean) / std in the planner and the
+    update, and without it the state carries no statistics."""
+    env, trainer, hp, _ = _toy(40, normalize_obs=True)
+    step = jax.jit(trainer.train_step)
+    s = trainer.init(jax.random.PRNGKey(0), hp)
+    seen = []
+    for _ in range(38):  # one episode (40 steps); the buffer holds a batch from step 33 on
+        seen.append(np.asarray(env.observe(trainer.models(hp)[0], s.env_state)))
+        s, m = step(s, hp)
+    seen = np.array(seen)
+    stats = s.obs_stats
+    assert int(np.asarray(stats.count)) == 38
+    np.testing.assert_allclose(stats.mean, seen.mean(0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(stats.std, np.maximum(seen.std(0), 1e-6), rtol=1e-3, atol=1e-5)
+    obs, a = seen[:3], np.zeros((3, 1), np.float32)
+    want = trainer.network.apply(s.q.params, (obs - seen.mean(0)) / seen.std(0), a)
+    q = trainer.q_fn(s.q.params, stats)
+    got = jax.vmap(lambda o, a: q(None, o, a), in_axes=(0, 0))
+    np.testing.assert_allclose(got(jnp.asarray(obs), jnp.asarray(a)), want, rtol=1e-4)
+    assert np.isfinite(float(m.loss)) and float(m.loss) > 0
+    _, plain, _, _ = _toy(40)
+    assert plain.init(jax.random.PRNGKey(0), hp).obs_stats is None
+
+
 def test_mpq_learns_to_beat_biased_mppi():
     """A 2-step planner on a biased model is myopic; MPQ's learned terminal Q fixes that."""
     env, trainer, hp, starts = _toy(2000)

@@ -36,7 +36,10 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The settings of one run (shared by run.py and, as defaults, by every figure)."""
-    p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion, noisy target sensor), "
+    p.add_argument("--env", default="cartpole", help="task: cartpole (CartpoleSwingup), peg (SawyerPegInsertion as the "
+                        "authors ran it, noisy target sensor; options peg:scoring=reading, "
+                        "walls=reading, model=v0, success=consecutive: the earlier task's "
+                        "choices), peg-v0 (the earlier peg task whole), "
                         "peg-mass (peg with a wrong peg mass), pen (Adroit InHandManipulation), "
                         "or playground:NAME for any MuJoCo Playground env, e.g. "
                         "playground:CartpoleSwingup (needs pip install \".[playground]\"; MJX "
@@ -79,6 +82,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size [task: 64]")
     p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: cartpole 1500; peg, pen 3000]")
     p.add_argument("--updates-per-step", type=int, default=1, help="Adam steps per real step")
+    p.add_argument("--normalize-obs", action="store_true",
+                   help="standardise the Q-network's input by the running mean and std of the "
+                        "true world's observations (Brax running_statistics; not in the paper)")
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
                         "(slow) instead of storing the planner's value (the paper's practical variant)")

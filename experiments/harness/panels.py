@@ -126,13 +126,22 @@ PEG_SCREEN = (
     ("scoring-only", "peg:scoring=reading", "the authors' physics, scored against the reading"),
     ("walls-only", "peg:walls=reading", "the authors' physics, the planner's walls at the reading"),
 )
+# and, on the authors' task, what a softer MPPI temperature and a standardised Q input do for the
+# weights' effective sample size (the paper's settings are β 0.1 and raw observations)
+PEG_WEIGHTS = (
+    ("authors-beta1", dict(env="peg", temperature=1.0), "the authors' task, β = 1.0"),
+    ("authors-normobs", dict(env="peg", normalize_obs=True),
+     "the authors' task, Q's input normalised by running mean and std"),
+)
 PANELS["peg-screen"] = Panel(
     "peg-screen", "Fig. 3c, 3d (screening)", "O3",
     "which of the earlier peg task's choices (scoring against the reading, the planner's walls at "
     "the reading, the earlier physics) decided its verdict that MPQ(λ) never passes biased MPPI",
     "peg",
     tuple(Program(name, dict(env=env), (decay(0.9092, bias=-1.0, label=name),))
-          for name, env, _ in PEG_SCREEN))
+          for name, env, _ in PEG_SCREEN)
+    + tuple(Program(name, settings, (decay(0.9092, bias=-1.0, label=name),))
+            for name, settings, _ in PEG_WEIGHTS))
 
 
 def scaled_steps(total: int, eval_every: int, scale: float) -> int:

@@ -189,7 +189,8 @@ def setup(session: Session) -> None:
         mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
         updates_per_step=args.updates_per_step, total_steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-        episode_length=args.episode_length, exact_targets=args.exact_targets)
+        episode_length=args.episode_length, exact_targets=args.exact_targets,
+        normalize_obs=args.normalize_obs)
     s.seeds = list(range(args.seed, args.seed + args.seeds))
     per_point = [hparams(args, env, p) for p in s.grid]
     # trajectory i = (grid point i // S, seed i % S)
