@@ -12,9 +12,9 @@ import os
 
 from harness import report, store
 
-FIELDS = ["program", "method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss",
-          "ess", "train_cost", "flags"]
-NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "train_cost")
+FIELDS = ["program"] + report.CSV_FIELDS  # a figure's curves.csv: its programs' rows, named
+NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "val_ess",
+           "train_cost")
 
 
 def load_run(folder):
