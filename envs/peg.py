@@ -96,7 +96,6 @@ MODELS = {
     "v0": PegPhysics("v0", os.path.join(ASSETS, "peg_insertion.xml"),
                      (0.0, -0.2, 0.0, 1.5, 0.0, 0.27, 0.0), 0.05, 0.65, (-0.2, 0.2), -0.9),
 }
-XML_PATH = MODELS["authors"].xml
 
 # The task's options and their values; the first value is the default (the authors' task).
 OPTIONS = {
@@ -187,21 +186,20 @@ class PegInsertion(Env):
             buffer_size=3000, batch_size=64, bias=-1.0 if bias == "sensor" else 1.0,
             lambda_0=1.0, lambda_final=0.85, total_steps=75_000, eval_every=3000,
             eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000)
-        self._xml_path = self.geometry.xml
-        self.mj_model = mujoco.MjModel.from_xml_path(self._xml_path)
+        self.mj_model = mujoco.MjModel.from_xml_path(self.geometry.xml)
         mjx_model = self._mjx_model()
         self._mjx = base.put_model(mjx_model)
         self._data = base.make_data(mjx_model)
         self._tip_id = self.mj_model.site("peg_tip").id
         self._peg = self.mj_model.body("peg").id
-        self._mocap_base, self._mocap_follow = self._mocap_layout()
+        self._mocap_base, self._mocap_follow, self._hole0 = self._mocap_layout()
         self._init_physics(physics, self.mj_model)
 
     def _mjx_model(self) -> mujoco.MjModel:
         """The model MJX steps: the same, with a capsule for a cylinder peg (same radius, same
         ends, and the cylinder's mass and inertia written back so that only the collision shape
         differs)."""
-        spec = mujoco.MjSpec.from_file(self._xml_path)
+        spec = mujoco.MjSpec.from_file(self.geometry.xml)
         cylinders = [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER]
         if not cylinders:
             return self.mj_model
@@ -217,22 +215,23 @@ class PegInsertion(Env):
         mujoco.mj_setConst(m, mujoco.MjData(m))
         return m
 
-    def _mocap_layout(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where each mocap body sits for the nominal hole, and which of its axes follow the walls'
-        position: ``mocap_pos = base + follow * (walls - nominal hole)``, [nmocap, 3] each. The
-        body named ``sides`` (the long walls along y) follows in x and z only."""
+    def _mocap_layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where each mocap body sits for the nominal hole, which of its axes follow the walls'
+        position (``mocap_pos = base + follow * (walls - nominal hole)``, [nmocap, 3] each), and
+        the nominal hole [3]. The body named ``sides`` (the long walls along y) follows in x and
+        z only."""
         m = self.mj_model
         bodies = sorted((b for b in range(m.nbody) if m.body_mocapid[b] >= 0),
                         key=lambda b: m.body_mocapid[b])
         base_pos = np.stack([m.body_pos[b] for b in bodies])
         follow = np.stack([np.array([1.0, 0.0, 1.0]) if m.body(b).name == "sides" else np.ones(3)
                            for b in bodies])
-        self._hole0 = m.body("hole").pos.astype(np.float32).copy()
-        return base_pos.astype(np.float32), follow.astype(np.float32)
+        return (base_pos.astype(np.float32), follow.astype(np.float32),
+                m.body("hole").pos.astype(np.float32).copy())
 
     def c_model(self, mj_model: mujoco.MjModel) -> mujoco.MjModel:
         """The same arm, peg and hole with one sensor: the peg bottom's world position."""
-        spec = mujoco.MjSpec.from_file(self._xml_path)
+        spec = mujoco.MjSpec.from_file(self.geometry.xml)
         spec.add_sensor(name="peg_tip_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname="peg_tip")
         m = spec.compile()
