@@ -16,24 +16,14 @@ a sweep over the bias factor is one compile.
 from __future__ import annotations
 
 import abc
-import contextlib
 import dataclasses
-import io
 from typing import Any, Optional
 
 import chex
 import jax
 import numpy as np
 
-
-def import_mjx():
-    """``mujoco.mjx``, imported without its "Failed to import warp" print (we build every model
-    with ``impl="jax"`` and do not need warp-lang), with ``mpqjax.mjx_patch`` applied."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        from mujoco import mjx
-    from mpqjax import mjx_patch
-    mjx_patch.apply()  # deep kinematic trees are ~1000x slower on XLA CPU without it
-    return mjx
+from mpqjax.mjx_patch import import_mjx  # noqa: F401  (the tasks import it from here)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,7 +17,11 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax.envs import base as brax_base
+
+from mpqjax.mjx_patch import import_mjx
+
+import_mjx()  # brax imports MJX: first our quiet import (no warp line on stdout)
+from brax.envs import base as brax_base  # noqa: E402
 
 
 def to_env_action(env: Any, action: jax.Array) -> jax.Array:

@@ -11,10 +11,14 @@ as they are (for the cartpole, depth 2, barriers measured within timing noise: 0
 and A/B runs).
 
 The barrier is an identity, so results are bit-identical; it only stops XLA fusing across levels.
-``apply()`` is idempotent and is called by ``mpqjax.envs.base.import_mjx``.
+``apply()`` is idempotent and is called by ``import_mjx``, the one way this project imports MJX
+(the tasks, and the library before it imports brax, which imports MJX itself).
 """
 
 from __future__ import annotations
+
+import contextlib
+import io
 
 import jax
 
@@ -57,3 +61,13 @@ def apply() -> None:
     body_tree.__doc__ = original.__doc__
     scan.body_tree = body_tree
     _APPLIED = True
+
+
+def import_mjx():
+    """``mujoco.mjx`` with ``apply()`` done, imported without the "Failed to import warp" line
+    mujoco-mjx prints on stdout when warp-lang is absent (we build every model with
+    ``impl="jax"``; a second process of a run must write nothing)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    apply()  # deep kinematic trees are ~1000x slower on XLA CPU without it
+    return mjx

@@ -34,7 +34,11 @@ from typing import Any, NamedTuple, Optional
 import chex
 import jax
 import jax.numpy as jnp
-from brax.training.acme import running_statistics
+
+from mpqjax.mjx_patch import import_mjx
+
+import_mjx()  # brax imports MJX: first our quiet import (no warp line on stdout)
+from brax.training.acme import running_statistics  # noqa: E402
 
 from mpqjax import buffer as replay
 from mpqjax import evaluate as evaluation

@@ -109,6 +109,23 @@ def test_supervisor_filter_drops_xla_log_and_flags_its_abort():
     assert seen
 
 
+def test_imports_write_nothing_without_warp_lang():
+    # mujoco-mjx prints "Failed to import warp" on stdout when warp-lang is absent (CI has no
+    # playground extra); a run's second process must write nothing, whatever imports MJX first
+    code = ("import sys\n"
+            "class Block:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] == 'warp': raise ImportError('no warp')\n"
+            "sys.meta_path.insert(0, Block())\n"
+            "import mpqjax.train, mpqjax.brax_env, mpqjax.ppo, mpqjax.envs\n"
+            "mpqjax.envs.make('cartpole')\n"
+            "import mujoco.mjx.warp as w; assert not w.WARP_INSTALLED\n")
+    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout == ""
+
+
 # ------------------------------------------------------------------------- two real processes
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory):
