@@ -4,8 +4,8 @@
     python experiments/run.py --env cartpole            # the paper's cartpole setup (3 seeds)
     python experiments/run.py --env cartpole --steps 8000 --eval-every 2000 --seeds 2
 
-Writes results.json, curves.csv, curves.png and SHA256SUMS to --out (default: a new folder under
-runs/). Run with --help for every flag. The machinery lives in experiments/harness/ (shared with
+Writes results.json, curves.csv, curves.png, q_final.msgpack (MPQ(lambda)'s learned Q, read with
+``mpqjax.checkpoint.load_q``) and SHA256SUMS to --out (default: a new folder under runs/). Run with --help for every flag. The machinery lives in experiments/harness/ (shared with
 experiments/figures.py).
 """
 

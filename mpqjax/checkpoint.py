@@ -11,6 +11,10 @@ checkpoint without a valid digest is incomplete or damaged, and ``verify`` says 
 
 The array pytree is restored into the structure of a template (e.g. a freshly initialised
 ``TrainState``), so NamedTuples, flax parameter dicts and optax states come back as they were.
+
+A finished run's learned Qhat is kept apart from the checkpoints, in one small file next to its
+results (``save_q`` / ``load_q``, flax's msgpack), so diagnostics and rendered episodes need
+neither the run folder nor retraining.
 """
 
 from __future__ import annotations
@@ -21,7 +25,9 @@ import os
 from typing import Any, Optional
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
+from flax import serialization
 
 DIGEST = "mpqjax_digest.json"
 
@@ -146,3 +152,36 @@ def restore(directory: str, template: Any, step: Optional[int] = None) -> tuple[
         out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                          meta=ocp.args.JsonRestore()))
     return _refill_empty(out["state"], template), out["meta"]
+
+
+def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = None) -> None:
+    """Writes the learned Qhat of N trajectories to ``path`` (flax msgpack, NumPy leaves).
+
+    params: ``QNetwork`` parameters with a leading axis [N, ...]; hidden: the network's widths;
+    rows: N JSON-able dicts naming each trajectory (grid point, seed); obs_stats: Brax's
+    running statistics [N, O] when Q's input was normalised (only their mean and std are kept,
+    all that ``running_statistics.normalize`` reads), else None.
+    """
+    tree = {"params": jax.tree.map(np.asarray, jax.device_get(params)),
+            "hidden": [int(w) for w in hidden], "rows": list(rows)}
+    if obs_stats is not None:
+        tree["obs_mean"] = np.asarray(obs_stats.mean)
+        tree["obs_std"] = np.asarray(obs_stats.std)
+    data = serialization.msgpack_serialize(tree)
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_q(path: str) -> dict:
+    """``save_q``'s file: params ([N, ...] NumPy), hidden, rows, and obs_mean, obs_std ([N, O])
+    or None. Trajectory i's Qhat(obs, action) is
+    ``QNetwork(hidden).apply(jax.tree.map(lambda x: x[i], params), x, action)`` with
+    ``x = (obs - obs_mean[i]) / obs_std[i]`` where those are set, else ``x = obs``."""
+    with open(path, "rb") as f:
+        tree = serialization.msgpack_restore(f.read())
+    return {"params": tree["params"], "hidden": tuple(tree["hidden"]), "rows": tree["rows"],
+            "obs_mean": tree.get("obs_mean"), "obs_std": tree.get("obs_std")}

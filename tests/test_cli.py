@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import jax
+import numpy as np
 import pytest
 
 import commands
@@ -140,6 +142,14 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     # mpq and ppo: 2 seeds x 3 validations each; the two MPPI baselines: 2 seeds x 1
     assert len(rows) == 1 + 2 * 3 + 2 * 3 + 2 * 2
     assert (out / "curves.png").stat().st_size > 10_000
+    from mpqjax import checkpoint, q_network
+    q = checkpoint.load_q(str(out / "q_final.msgpack"))  # MPQ(λ)'s learned Q, one row per seed
+    assert q["rows"] == [{"grid_point": "mpq", "seed": s} for s in (0, 1)]
+    assert q["obs_mean"] is None and "q_final.msgpack" in (out / "SHA256SUMS").read_text()
+    values = [q_network.QNetwork(q["hidden"]).apply(jax.tree.map(lambda x: x[i], q["params"]),
+                                                    np.zeros(4, np.float32), np.ones(1, np.float32))
+              for i in (0, 1)]
+    assert np.all(np.isfinite(values)) and values[0] != values[1]
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
     assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout
     before = (out / "results.json").read_text()

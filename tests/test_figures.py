@@ -159,6 +159,11 @@ def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
     for f in ("figure.png", "results.json", "curves.csv", "SHA256SUMS", "figure.json",
               "h8/results.json", "h64/curves.csv", "h64/SHA256SUMS"):
         assert os.path.exists(os.path.join(whole, f)), f
+    # a program keeps its learned Q where its MPQ(λ) curves come from one part (H = 8, from b)
+    q = lambda *p: open(os.path.join(*p, "q_final.msgpack"), "rb").read()
+    assert q(whole, "h8") == q(b, "h8") and "q_final.msgpack" in open(
+        os.path.join(whole, "h8", "SHA256SUMS")).read()
+    assert not os.path.exists(os.path.join(whole, "h64", "q_final.msgpack"))
     merged, full = _summary(whole), _summary(uninterrupted)
     assert list(merged) == list(full)  # the same curves and baselines, in the panel's order
     for key, row in merged.items():

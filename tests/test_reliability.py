@@ -48,7 +48,9 @@ def _start_and_wait(out, n_checkpoints):
 def _results(out):
     res = json.load(open(os.path.join(out, "results.json")))
     csv = [line.split(",")[:8] for line in open(os.path.join(out, "curves.csv"))]
-    return res["methods"], csv
+    with open(os.path.join(out, "q_final.msgpack"), "rb") as f:  # the learned Q, bit for bit
+        q = f.read()
+    return res["methods"], csv, q
 
 
 @pytest.fixture(scope="module")
@@ -186,6 +188,33 @@ def test_resume_bad_input(tmp_path):
 
 
 # ------------------------------------------------------------------ in-process checks
+def test_saved_q_loads_back_exactly(tmp_path):
+    from brax.training.acme import running_statistics
+    from mpqjax import checkpoint, q_network
+    net = q_network.QNetwork(hidden=(5, 3))
+    params = jax.vmap(lambda k: net.init(k, jnp.zeros(4), jnp.zeros(2)))(
+        jax.random.split(jax.random.PRNGKey(0), 2))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (2, 6, 4)) * 3.0 + 1.0
+    stats = jax.vmap(lambda o: running_statistics.update(
+        running_statistics.init_state(jax.ShapeDtypeStruct((4,), jnp.float32)), o))(obs)
+    rows = [{"grid_point": "g", "seed": 0}, {"grid_point": "g", "seed": 1}]
+    path = str(tmp_path / "q.msgpack")
+    checkpoint.save_q(path, params, net.hidden, rows, stats)
+    got = checkpoint.load_q(path)
+    assert got["hidden"] == (5, 3) and got["rows"] == rows
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), b), params,
+                 got["params"])
+    x, a = obs[1, 0], jnp.ones(2)
+    p1 = jax.tree.map(lambda v: v[1], got["params"])
+    want = net.apply(jax.tree.map(lambda v: v[1], params), running_statistics.normalize(
+        x, jax.tree.map(lambda v: v[1], stats)), a)
+    np.testing.assert_allclose(net.apply(p1, (x - got["obs_mean"][1]) / got["obs_std"][1], a),
+                               want, rtol=1e-6)
+    np.testing.assert_allclose(got["obs_mean"], obs.mean(1), rtol=1e-5)
+    checkpoint.save_q(path, params, net.hidden, rows)  # no normalisation: no statistics
+    assert checkpoint.load_q(path)["obs_mean"] is None
+
+
 def test_weights_ignore_nan_and_inf_particles():
     s = jnp.array([jnp.nan, 2.0, jnp.inf, 1.0, -jnp.inf])
     w = mppi.weights(s, 0.5)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 
 from harness import report, runner, store
 from harness.cli import UsageError
@@ -127,6 +128,8 @@ def merge_program(program, loaded):
     res = dict(first, config=config, timing=timing,
                methods={k: methods[k] for k in base_keys + mpq_keys}, parts=baselines,
                baselines_from=[taken[k] for k in base_keys])
+    if mpq_keys:
+        res["mpq_from"] = sorted({taken[k] for k in mpq_keys})
     if "mppi-true" in res["methods"]:
         res["sample_efficiency"] = report.sample_efficiency(res["methods"])
     res, _ = report.finite_only(res)
@@ -150,6 +153,10 @@ def load_part_program(folder, program_name):
 
 def write_program(sub, results, rows):
     """A merged program's folder: results.json and curves.csv, sealed (what --redraw, --table
-    and a later --merge read)."""
+    and a later --merge read), and the learned Q of the one part its MPQ(λ) curves come from,
+    where that part kept it."""
     os.makedirs(sub, exist_ok=True)
-    report.write_results(sub, results, rows)
+    src = results.get("mpq_from", [])
+    src = os.path.join(src[0], os.path.basename(sub), report.Q_FILE) if len(src) == 1 else None
+    copy = (lambda path: shutil.copyfile(src, path)) if src and os.path.exists(src) else None
+    report.write_results(sub, results, rows, q_fn=copy)

@@ -156,13 +156,20 @@ def build_results(session, jax):
     return results, rows
 
 
-def write_results(out, results, rows, plot_fn=None):
-    """curves.csv, results.json and (optionally) the plot, then SHA256SUMS over them."""
+Q_FILE = "q_final.msgpack"
+
+
+def write_results(out, results, rows, plot_fn=None, q_fn=None):
+    """curves.csv, results.json, optionally the plot and the learned Qhat (``q_fn(path)``, to
+    ``Q_FILE``), then SHA256SUMS over them."""
     store.write_atomic(os.path.join(out, "curves.csv"), csv_text(rows))
     store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
     names = ["results.json", "curves.csv"]
     if plot_fn is not None:
         plot_fn(os.path.join(out, "curves.png"))
+    if q_fn is not None:
+        q_fn(os.path.join(out, Q_FILE))
+        names.append(Q_FILE)
     store.seal(out, names)
 
 
@@ -301,4 +308,6 @@ def print_table(results, out):
     if "ppo" in results["methods"]:
         parts.append(f"ppo {results['methods']['ppo']['steps_per_s']:.0f} env steps/s")
     print("; ".join(parts))
-    print(f"results in {out}/ (results.json, curves.csv, curves.png)")
+    files = "results.json, curves.csv, curves.png" + (
+        f", {Q_FILE}" if os.path.exists(os.path.join(out, Q_FILE)) else "")
+    print(f"results in {out}/ ({files})")

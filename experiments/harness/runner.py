@@ -98,6 +98,7 @@ class Session:
     keys: Any = None
     inputs: dict = dataclasses.field(default_factory=dict)  # the block program's device inputs
     clock: tuple = (0.0, 0.0)
+    q_final: Any = None  # (Q params, obs stats) [N, ...] of the finished MPQ(λ) trajectories
 
     @property
     def ckpt_dir(self):
@@ -411,9 +412,11 @@ def run_mpq(session: Session):
     bar = s.bar(args.steps, desc)
     bar.update(history[-1]["step"] if history else 0)
     try:
-        _mpq_blocks(s, block_c, state, bar, t0)
+        state = _mpq_blocks(s, block_c, state, bar, t0)
     finally:
         bar.close()  # before any stop message, so it starts on its own line
+    n_traj = len(s.seeds) * len(s.grid)
+    s.q_final = s.get((state.q.params, state.obs_stats), n_traj)  # kept with the results
     has_success = s.env.success_steps is not None
     invalid = np.array([h["all_invalid_steps"] for h in history]).T * args.eval_every  # [N, V]
     reward = np.array([h["reward"] for h in history]).T  # [N, V]
@@ -433,7 +436,8 @@ def run_mpq(session: Session):
 
 
 def _mpq_blocks(session, block_c, state, bar, t0):
-    """The block loop of run_mpq: train, check, record, checkpoint, until --steps."""
+    """The block loop of run_mpq: train, check, record, checkpoint, until --steps; the final
+    state."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -464,6 +468,7 @@ def _mpq_blocks(session, block_c, state, bar, t0):
                                        + time.perf_counter() - t0)
         t0 = time.perf_counter()
         save_progress(s, state)
+    return state
 
 
 def _check_divergence(session, metrics, step, last):
@@ -651,9 +656,21 @@ def finish(session: Session, plot: bool = True):
     results, rows = report.build_results(session, jax)
     plot_fn = (lambda path: report.plot(results, rows, path, session.args)) if plot else None
     if cluster.is_main():
-        report.write_results(session.out, results, rows, plot_fn)
+        report.write_results(session.out, results, rows, plot_fn, q_writer(session))
     cluster.barrier("results-written")  # the others may read them next (figures)
     return results, rows
+
+
+def q_writer(session: Session) -> Optional[Callable[[str], None]]:
+    """Writes the finished MPQ(λ) trajectories' Qhat (``checkpoint.save_q``: rows in the order
+    grid point, then seed), or None when the run trained none."""
+    from mpqjax import checkpoint
+    if session.q_final is None:
+        return None
+    params, obs_stats = session.q_final
+    rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
+            for seed in session.seeds]
+    return lambda path: checkpoint.save_q(path, params, session.cfg.q_hidden, rows, obs_stats)
 
 
 def failure_line(session: Optional[Session], error: BaseException) -> str:
