@@ -29,7 +29,7 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, cluster, figure_report, panels, parts, runner, store  # noqa: E402
+from harness import cli, cluster, figure_report, panels, parts, progress, store  # noqa: E402
 
 SPEC = "figure.json"
 
@@ -212,7 +212,7 @@ def program_args(panel, program, spec, devices, no_progress):
 def programs_of(panel, spec):
     progs = parts.select(panel.programs, spec.get("curves"))  # None: the whole panel
     if panel.ppo and spec["ppo"]:
-        default = runner.GridPoint(None, 1.0, 1.0, 0.0)
+        default = progress.GridPoint(None, 1.0, 1.0, 0.0)
         progs.append(panels.Program("ppo", dict(env=panel.env), (default,), ("ppo",)))
     return progs
 
@@ -226,7 +226,8 @@ def check_processes(panel, spec):
 def run_figure(panel, spec, out, devices, no_progress):
     progs = programs_of(panel, spec)
     plan = [(p, program_args(panel, p, spec, devices, no_progress)) for p in progs]
-    total = sum(runner.model_steps_total(a, list(p.grid)) for p, a in plan)
+    total = sum(progress.model_steps_total(a, list(p.grid)) for p, a in plan)
+    from harness import runner
     from tqdm import tqdm
     bar = tqdm(total=total / 1e6, unit="M model steps", desc=panel.name,
                disable=no_progress or not cluster.is_main(),
@@ -239,7 +240,7 @@ def run_figure(panel, spec, out, devices, no_progress):
             bar.set_postfix_str(p.name, refresh=True)
             if os.path.isdir(sub) and store.sealed(sub)[0]:
                 finished[p.name] = figure_report.load_run(sub)
-                bar.update(runner.model_steps_total(args, list(p.grid)) / 1e6)
+                bar.update(progress.model_steps_total(args, list(p.grid)) / 1e6)
                 continue
             session = _open(p, args, sub, out, bar, no_progress)
             runner.install_signal_handlers(session)
@@ -310,6 +311,7 @@ def merge(folders, out=None):
 
 
 def _open(program, args, sub, out, bar, no_progress):
+    from harness import runner
     on_units = lambda n: bar.update(n / 1e6)
     common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
     cluster.barrier("program-start")  # every process looks at the folder as it is now
@@ -324,12 +326,12 @@ def _open(program, args, sub, out, bar, no_progress):
         saved.no_progress = no_progress
         if args.devices is not None:  # else the run's own count, so it repeats its rounding
             saved.devices = args.devices
-        session = runner.open_run(saved, runner.grid_of(prog), sub, resume_step=step,
+        session = runner.open_run(saved, progress.grid_of(prog), sub, resume_step=step,
                                   prog=prog, **common)
         done = prog["mpq_history"]
         if done:
             n_traj = saved.seeds * len(session.grid)
-            bar.update(runner.model_steps_mpq_block(saved, n_traj) * (len(done) - 1) / 1e6)
+            bar.update(progress.model_steps_mpq_block(saved, n_traj) * (len(done) - 1) / 1e6)
         return session
     if os.path.isdir(sub):  # started but nothing saved: begin it again
         if cluster.is_main():
@@ -389,6 +391,7 @@ def main(argv=None) -> int:
         print(f"rewrote figure.png, results.json and curves.csv in {args.redraw}/ "
               f"({len(results['summary'])} curves)")
         return 0
+    from harness import runner  # JAX, MuJoCo and the tasks: only once the input is checked
     runner.start_jax(args.devices, cluster_cfg)
     try:
         if args.resume:

@@ -20,10 +20,7 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, cluster, report, runner, store  # noqa: E402  (light: no JAX yet)
-
-LABELS = runner.LABELS
-METHODS = cli.METHODS
+from harness import cli, cluster, progress, report, store  # noqa: E402  (light: no JAX yet)
 
 
 def main(argv=None) -> int:
@@ -38,7 +35,8 @@ def main(argv=None) -> int:
         return cluster.supervise("run.py", os.path.abspath(__file__), argv,
                                  args.out or args.resume)
 
-    # Heavy imports only after the cheap checks, so bad input answers at once.
+    # JAX, MuJoCo and the tasks only after the cheap checks, so bad input answers at once.
+    from harness import runner
     runner.start_jax(args.devices, cluster_cfg)
     session, created = None, None
     try:
@@ -49,7 +47,7 @@ def main(argv=None) -> int:
             # By default the run's own device count, so a resumed run repeats its rounding.
             if args.devices is not None:
                 saved.devices = args.devices
-            session = runner.open_run(saved, runner.grid_of(prog), args.resume,
+            session = runner.open_run(saved, progress.grid_of(prog), args.resume,
                                       resume_step=step, prog=prog)
         else:
             import mpqjax.envs as envs
@@ -58,7 +56,7 @@ def main(argv=None) -> int:
             out = args.out or store.default_out(args.env)
             store.check_out(out)
             created = not os.path.exists(out)
-            session = runner.open_run(args, runner.default_grid(args), out)
+            session = runner.open_run(args, progress.default_grid(args), out)
     except cli.UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2

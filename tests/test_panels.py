@@ -14,7 +14,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIG = os.path.join(ROOT, "experiments", "figures.py")
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
-from harness import cli, panels, runner  # noqa: E402
+from harness import cli, panels, progress, runner  # noqa: E402
 import commands  # noqa: E402
 
 
@@ -112,8 +112,8 @@ def test_grid_program_compiles_once_for_all_traced_values():
                                   eval_episodes=2, episode_length=5, batch_size=4, seeds=2,
                                   methods=["mpq"], devices=1)
     cli.resolve(args, env)
-    grid_a = [runner.GridPoint("a", 1.0, 0.8, -0.5), runner.GridPoint("b", 0.9, 0.9, -0.3)]
-    grid_b = [runner.GridPoint("c", 0.7, 0.5, 0.2), runner.GridPoint("d", 1.0, 1.0, -0.7)]
+    grid_a = [progress.GridPoint("a", 1.0, 0.8, -0.5), progress.GridPoint("b", 0.9, 0.9, -0.3)]
+    grid_b = [progress.GridPoint("c", 0.7, 0.5, 0.2), progress.GridPoint("d", 1.0, 1.0, -0.7)]
     s = runner.Session(env=env, args=args, grid=grid_a, out="unused", prog={"timing": {}})
     runner.setup(s)
     trainer = train.make_train(env, s.cfg)

@@ -156,6 +156,7 @@ sys.path.insert(0, {experiments!r})
 from harness import runner
 s = types.SimpleNamespace(stop=None, prog_name="run.py", resume_root=None, out="runs/x")
 runner.install_signal_handlers(s)
+print("signalled at", time.time(), file=sys.stderr, flush=True)  # after the imports
 os.kill(os.getpid(), signal.SIGTERM)
 assert s.stop == signal.SIGTERM
 os.kill(os.getpid(), signal.SIGTERM)
@@ -169,10 +170,11 @@ def test_second_signal_handler_exits_with_one_line():
     block, the second exits at once (128 + signum) with one line that says how to resume; it
     used to raise KeyboardInterrupt: a traceback, then a wait for the running XLA program."""
     code = SECOND_SIGNAL.format(experiments=os.path.join(ROOT, "experiments"))
-    t0 = time.time()
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    done = time.time()
     assert r.returncode == 143, r.stderr
-    assert time.time() - t0 < 8 and "not stopped" not in r.stdout
+    t0 = float(r.stderr.split("signalled at ", 1)[1].split()[0])
+    assert done - t0 < 8 and "not stopped" not in r.stdout  # not the 10 s sleep
     assert "Traceback" not in r.stderr
     assert "SIGTERM again: stopped now" in r.stderr
     assert "python experiments/run.py --resume runs/x" in r.stderr

@@ -12,12 +12,11 @@ import argparse
 import math
 import os
 
+from harness import cluster
+from harness.errors import UsageError
+
 METHODS = ("mpq", "mppi-true", "mppi-biased", "ppo")
 INT32_MAX = 2**31 - 1
-
-
-class UsageError(Exception):
-    """Bad command-line input: reported as one line, exit code 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -115,7 +114,6 @@ def add_session_arguments(p: argparse.ArgumentParser, what: str = "run") -> None
                         "[default: all cores or GPUs, at most one per 8 particles]; PPO always "
                         "runs on one device (Brax would re-split its batch)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
-    from harness import cluster
     cluster.add_arguments(p)
 
 
@@ -197,7 +195,7 @@ def flag(name: str) -> str:
 def resolve(args, env, grid=None) -> None:
     """Fills task defaults and checks the final settings; raises UsageError.
 
-    ``grid``: the traced values (``runner.GridPoint``) a figure runs with these settings, each
+    ``grid``: the traced values (``progress.GridPoint``) a figure runs with these settings, each
     range-checked like the flags; None = the flags' own values.
     """
     d = env.defaults
@@ -379,34 +377,3 @@ def planner_devices(args, available):
     return max(1, min(available, args.particles // 8))
 
 
-def trajectory_mesh(jax, args, particle_mesh):
-    """Several processes: the mesh whose rows split the trajectories (each row a group of one
-    process's devices, as many as split the particles: one for --physics c); else None."""
-    from harness import cluster
-    if cluster.count() == 1:
-        return None
-    from mpqjax import sharding
-    if "ppo" in args.methods:
-        raise UsageError(cluster.PPO_ONE_PROCESS)
-    per_group = 1 if particle_mesh is None else particle_mesh.size
-    devices = jax.devices()
-    if getattr(args, "physics", "mjx") == "c":  # C MuJoCo's pool already uses a host's cores
-        devices = [d for d in devices if d.id == min(e.id for e in devices
-                                                     if e.process_index == d.process_index)]
-    return sharding.trajectory_mesh(per_group, devices)
-
-
-def planner_mesh(jax, args):
-    """The mesh the particles are split over, or None for one device; raises UsageError."""
-    from mpqjax import sharding
-    if getattr(args, "physics", "mjx") == "c":
-        if args.devices not in (None, 1):
-            raise UsageError(f"--devices {args.devices} splits MJX's particles; with --physics c "
-                             "C MuJoCo's thread pool already uses every core (drop --devices)")
-        return None
-    devices = jax.local_devices()
-    n = planner_devices(args, len(devices))
-    if n > len(devices):
-        raise UsageError(f"--devices {n}: this machine has {len(devices)} "
-                         f"{jax.default_backend()} device(s)")
-    return sharding.particle_mesh(devices[:n]) if n > 1 else None

@@ -34,7 +34,7 @@ import sys
 import threading
 from typing import Optional
 
-from harness.cli import UsageError
+from harness.errors import UsageError
 
 CHILD = "MPQJAX_CLUSTER_CHILD"
 _joined = False  # this process has joined a multi-process run

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
-from harness.runner import GridPoint
+from harness.progress import GridPoint
 
 BASELINES = ("mpq", "mppi-true", "mppi-biased")
 

@@ -20,7 +20,7 @@ import dataclasses
 import os
 import shutil
 
-from harness import report, runner, store
+from harness import figure_report, progress, report, store
 from harness.cli import UsageError
 
 # settings that must agree between the parts of one figure (devices change rounding only)
@@ -94,10 +94,10 @@ def merge_program(program, loaded):
     program: the panels.Program with the merged grid; loaded: [(part folder, (results, rows))]
     of the parts that ran this program, in --merge order. A part's biased-MPPI baseline is
     matched to the merged one by its planner bias: its key says the bias only where its own grid
-    had several (``runner.baseline_specs``)."""
-    merged_base = runner.baseline_specs(program.methods, program.grid)
+    had several (``progress.baseline_specs``)."""
+    merged_base = progress.baseline_specs(program.methods, program.grid)
     base_keys = [k for k, _ in merged_base]
-    mpq_keys = [runner.mpq_key(p) for p in program.grid] if "mpq" in program.methods else []
+    mpq_keys = [progress.mpq_key(p) for p in program.grid] if "mpq" in program.methods else []
     methods, rows, taken, baselines = {}, [], {}, []
     for folder, (res, rs) in loaded:
         rename = {k: next((mk for mk, b in merged_base if mk.split(":")[0] == k.split(":")[0]
@@ -112,7 +112,7 @@ def merge_program(program, loaded):
                 taken[k] = folder
                 methods[k] = ms[k]
                 if k in base_keys:  # the label names b only where the merged figure has several
-                    methods[k] = dict(ms[k], label=runner.baseline_label(k, ms[k]["planner_bias"]))
+                    methods[k] = dict(ms[k], label=progress.baseline_label(k, ms[k]["planner_bias"]))
         rows += [dict(r, method=rename.get(r["method"], r["method"])) for r in rs
                  if taken.get(rename.get(r["method"], r["method"])) == folder]
     missing = [k for k in base_keys + mpq_keys if k not in methods]
@@ -141,7 +141,6 @@ def merge_program(program, loaded):
 def load_part_program(folder, program_name):
     """(results, rows) of a part's program folder, or None if the part did not run it; raises
     UsageError if that folder is there but not sealed."""
-    from harness import figure_report
     sub = os.path.join(folder, program_name)
     if not os.path.isdir(sub):
         return None

@@ -127,35 +127,6 @@ def csv_text(rows, fields=CSV_FIELDS):
     return buf.getvalue()
 
 
-def build_results(session, jax):
-    """(results dict, csv rows) of a finished run, from its progress record only."""
-    from harness import runner
-    from mpqjax import evaluate
-    s, prog, args = session, session.prog, session.args
-    d = s.env.defaults
-    order = ([k for k, _ in runner.baseline_specs(args.methods, s.grid)]
-             + ([runner.mpq_key(p) for p in s.grid] if "mpq" in args.methods else [])
-             + (["ppo"] if "ppo" in args.methods else []))
-    methods = {m: prog["methods"][m] for m in order}
-    rows = prog["rows"] + runner.mpq_rows(prog) + runner.ppo_rows(prog)
-    config = dict(prog["args"])
-    config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
-                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
-                  value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
-                  terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
-    results = {"env": args.env, "task_options": getattr(s.env, "options", None),
-               "config": config, "versions": versions(),
-               "physics": getattr(args, "physics", "mjx"),
-               "machine": dict(machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
-               "methods": methods, "timing": prog["timing"]}
-    if "mppi-true" in methods:
-        results["sample_efficiency"] = sample_efficiency(methods)
-    results, flagged = finite_only(results)
-    if flagged:
-        results["nonfinite"] = flagged  # fields that were NaN or inf, written as null
-    return results, rows
-
-
 Q_FILE = "q_final.msgpack"
 
 

@@ -7,63 +7,35 @@ The seeds are the same for every grid point (common random numbers across the sw
 baselines (true model, and the biased model at every distinct b of the grid) are one more
 program, vmapped over b and the seeds.
 
-``Session`` holds what a run carries (replacing a dict of odds and ends): settings, compiled-in
-sizes, the traced hyperparameters, the output folder, the progress record that every checkpoint
-saves, and the hooks for progress bars.
+``Session`` holds what a run carries: settings, compiled-in sizes, the traced hyperparameters,
+the output folder, the progress record that every checkpoint saves (``harness.progress``), and
+the hooks for progress bars. This is the module that loads JAX, MuJoCo and the tasks: the scripts
+import it once their input is checked, so bad input is answered before any of that loads.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
+import signal
 import sys
 import time
+import traceback
 from typing import Any, Callable, Optional
 
-from harness import cluster, store
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
 
-LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
-          "ppo": "PPO (true world)"}
-
-
-@dataclasses.dataclass(frozen=True)
-class GridPoint:
-    """Traced values of one curve of a sweep; ``label`` names it (None: the run's only point)."""
-
-    label: Optional[str]
-    lambda_0: float
-    lambda_final: float
-    bias: float
-
-    def as_dict(self):
-        return dataclasses.asdict(self)
-
-
-def default_grid(args) -> list[GridPoint]:
-    return [GridPoint(None, args.lambda_0, args.lambda_final, args.bias)]
-
-
-def mpq_key(point: GridPoint) -> str:
-    return "mpq" if point.label is None else f"mpq:{point.label}"
-
-
-def baseline_label(key: str, bias: float) -> str:
-    """A baseline's label: it names b where the key does (several b in the grid)."""
-    return LABELS[key.split(":")[0]] + ("" if ":" not in key else f", b = {bias:g}")
-
-
-def baseline_specs(methods, grid) -> list[tuple[str, float]]:
-    """[(method key, planner bias)] of the MPPI baselines: the true model once, the biased model
-    at every distinct b of the grid."""
-    out = []
-    if "mppi-true" in methods:
-        out.append(("mppi-true", 0.0))
-    if "mppi-biased" in methods:
-        biases = list(dict.fromkeys(p.bias for p in grid))
-        for b in biases:
-            out.append(("mppi-biased" if len(biases) == 1 else f"mppi-biased:b={b:g}", b))
-    return out
-
+import mpqjax.envs as envs
+from harness import cli, cluster, report, store
+from harness.errors import UsageError
+from harness.progress import (LABELS, baseline_label, baseline_specs, mpq_key,
+                              method_order, model_steps_mpq_block, model_steps_validation,
+                              mpq_rows, new_progress, ppo_rows)
+from mpqjax import checkpoint, evaluate, mppi, ppo, sharding, train
 
 class Stop(Exception):
     """Ends the run early with a message and an exit code (interrupt, divergence, failure)."""
@@ -108,7 +80,6 @@ class Session:
         """One process: everything runs replicated on the mesh's devices, which split only the
         particles. Several: the arguments marked in ``batched`` (leading axis: trajectories)
         are split over the trajectory rows of every process, the rest replicated."""
-        from mpqjax import sharding
         if self.traj_mesh is not None:
             return sharding.split_trajectories(fn, self.traj_mesh, batched)
         if self.mesh is None:
@@ -119,7 +90,6 @@ class Session:
         """Program inputs: in one process as they are (replicated on the particle mesh, if any);
         across processes global arrays, the batched ones padded to a multiple of the trajectory
         rows."""
-        import jax
         if self.traj_mesh is None:
             if self.mesh is None:
                 return tree
@@ -127,7 +97,6 @@ class Session:
             # model, like Playground's reset, would otherwise pin them to device 0
             return jax.device_put(tree, jax.sharding.NamedSharding(
                 self.mesh, jax.sharding.PartitionSpec()))
-        from mpqjax import sharding
         if batched:
             tree = sharding.pad(tree, self.traj_mesh.shape[sharding.TRAJ])
         return sharding.to_global(tree, self.traj_mesh, batched)
@@ -135,8 +104,6 @@ class Session:
     def get(self, tree, n: int):
         """Program outputs (leading axis: trajectories) as NumPy, their first ``n`` rows (the
         rest is padding), on every process."""
-        import jax
-        from mpqjax import sharding
         if self.traj_mesh is None:
             return jax.device_get(tree)
         return jax.tree.map(lambda x: x[:n], sharding.gather(tree))
@@ -146,7 +113,6 @@ class Session:
         return before + time.perf_counter() - start
 
     def bar(self, total, desc):
-        from tqdm import tqdm
         return tqdm(total=total, unit="step", desc=desc,
                     disable=self.args.no_progress or not self.show_bars, dynamic_ncols=True,
                     smoothing=0.3)
@@ -156,18 +122,7 @@ class Session:
             self.on_units(n)
 
 
-def new_progress(args, grid, has_success) -> dict:
-    return {"format": 2, "args": dict(vars(args)), "grid": [p.as_dict() for p in grid],
-            "methods": {}, "rows": [], "timing": {}, "mpq_history": [], "ppo_done": {},
-            "diverged": {}, "ckpt": 0, "has_success": has_success}
-
-
-def grid_of(prog) -> list[GridPoint]:
-    return [GridPoint(**p) for p in prog["grid"]]
-
-
 def hparams(args, env, point):
-    from mpqjax import train
     d = env.defaults
     return train.make_hparams(
         lambda_0=point.lambda_0, lambda_final=point.lambda_final, discount=args.discount,
@@ -177,9 +132,6 @@ def hparams(args, env, point):
 
 def setup(session: Session) -> None:
     """Static configs, the traced HParams of every (grid point, seed) trajectory, the starts."""
-    import jax
-    import jax.numpy as jnp
-    from mpqjax import evaluate, mppi, sharding, train
 
     s, args, env = session, session.args, session.env
     plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
@@ -206,7 +158,6 @@ def setup(session: Session) -> None:
 def install_signal_handlers(session: Session):
     """First SIGINT/SIGTERM: finish the current block, checkpoint, exit. Second: exit at once
     (the checkpoint of the last validation is kept)."""
-    import signal
 
     def handler(signum, frame):
         if session.stop is not None:
@@ -236,8 +187,6 @@ def resume_hint(session: Session) -> str:
 
 def save_progress(session: Session, mpq_state=None):
     """Checkpoint everything done so far; then stop if a signal asked for it."""
-    import numpy as np
-    from mpqjax import checkpoint
     prog = session.prog
     prog["ckpt"] += 1
     prog["timing"]["wall_s"] = session.wall_time()
@@ -253,7 +202,6 @@ def save_progress(session: Session, mpq_state=None):
         raise Stop(f"writing checkpoint {prog['ckpt']} failed ({e.strerror or e}); {where}", 1)
     session.resume_step = prog["ckpt"]
     if cluster.any_true(session.stop is not None):  # every process stops at the same block
-        import signal
         if session.stop is None:
             session.stop = signal.SIGTERM  # another process of the run was asked to stop
         raise Stop(f"interrupted ({signal.Signals(session.stop).name}); checkpoint saved. Resume "
@@ -279,38 +227,10 @@ def run_methods(session: Session) -> None:
 
 
 # ------------------------------------------------------------------------- work units (ETA)
-def model_steps_validation(args, n_traj):
-    """Model steps of one validation of ``n_traj`` trajectories (every episode plans each step)."""
-    plan = (args.particles + 1) * args.horizon * args.iterations
-    return n_traj * plan * args.eval_episodes * args.episode_length
-
-
-def model_steps_mpq_block(args, n_traj):
-    """Model steps of one training block and its validation (what the time is spent on)."""
-    plan = (args.particles + 1) * args.horizon * args.iterations
-    return n_traj * plan * args.eval_every + model_steps_validation(args, n_traj)
-
-
-def model_steps_total(args, grid) -> float:
-    """Model steps of the whole run (MPPI baselines + MPQ(λ)); PPO is not counted."""
-    n_traj = args.seeds * len(grid)
-    total = 0.0
-    if "mpq" in args.methods:
-        blocks = args.steps // args.eval_every
-        total += model_steps_mpq_block(args, n_traj) * blocks + model_steps_validation(args, n_traj)
-    n_base = len(baseline_specs(args.methods, grid))
-    return total + model_steps_validation(args, n_base * args.seeds)
-
-
 # ------------------------------------------------------------------------- MPPI baselines
 def run_mppi(session: Session, baselines):
     """The MPPI baselines as one program: the planner without Q, vmapped over the planner's bias
     factor (0 = the true model) and the seeds. They do not learn: one validation each."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-    from harness import report
-    from mpqjax import train
 
     s, args, prog = session, session.args, session.prog
     base = train.make_train(s.env, dataclasses.replace(s.cfg, use_q=False))
@@ -362,7 +282,6 @@ def run_mppi(session: Session, baselines):
 def _block_record(metrics):
     """One block's metrics (leading axis: trajectories) as JSON-able lists; the only form results
     are computed from, so a resumed run and an uninterrupted one give identical numbers."""
-    import numpy as np
     traj_mean = lambda x: [float(v) for v in np.asarray(x, np.float32).reshape(len(x), -1).mean(-1)]
     return {"step": int(np.max(metrics.step)), "reward": traj_mean(metrics.eval_reward),
             "success": traj_mean(metrics.eval_success),
@@ -375,9 +294,6 @@ def _block_record(metrics):
 
 def compile_mpq(session: Session):
     """(initial state [N], compiled block program) of the (grid x seeds) trajectories."""
-    import jax
-    import jax.numpy as jnp
-    from mpqjax import train
 
     s = session
     trainer = train.make_train(s.env, s.cfg)
@@ -395,9 +311,6 @@ def compile_mpq(session: Session):
 def run_mpq(session: Session):
     """MPQ(λ): every (grid point, seed) in one batch; one compiled block program, a Python loop
     that reports progress, checks for divergence and checkpoints after every validation."""
-    import numpy as np
-    from harness import report
-    from mpqjax import checkpoint
 
     s, args, prog = session, session.args, session.prog
     t0 = time.perf_counter()
@@ -438,9 +351,6 @@ def run_mpq(session: Session):
 def _mpq_blocks(session, block_c, state, bar, t0):
     """The block loop of run_mpq: train, check, record, checkpoint, until --steps; the final
     state."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
 
     s, args, prog = session, session.args, session.prog
     history, S = prog["mpq_history"], len(s.seeds)
@@ -474,8 +384,6 @@ def _mpq_blocks(session, block_c, state, bar, t0):
 def _check_divergence(session, metrics, step, last):
     """A single curve stops the run (exit 3); in a sweep the diverged grid point is recorded
     (its curve goes on, marked) and the other points continue."""
-    import jax
-    from mpqjax import train
 
     s, S = session, len(session.seeds)
     for g, point in enumerate(s.grid):
@@ -495,36 +403,10 @@ def _check_divergence(session, metrics, step, last):
                   "its curve continues, marked as diverged")
 
 
-def mpq_rows(prog):
-    S = prog["args"]["seeds"]
-    seeds = range(prog["args"]["seed"], prog["args"]["seed"] + S)
-    rows = []
-    for g, point in enumerate(grid_of(prog)):
-        key = mpq_key(point)
-        if key not in prog["methods"]:
-            continue
-        for h in prog["mpq_history"]:
-            for si, seed in enumerate(seeds):
-                i = g * S + si
-                row = {"method": key, "seed": seed, "env_step": h["step"],
-                       "reward": h["reward"][i], "lambda": h["lambda"][i],
-                       "q_loss": h["q_loss"][i], "ess": h["ess"][i],
-                       "train_cost": h["train_cost"][i]}
-                if "val_ess" in h:  # validations recorded before it was logged have none
-                    row["val_ess"] = h["val_ess"][i]
-                if prog.get("has_success"):
-                    row["success_rate"] = h["success"][i]
-                rows.append(row)
-    return rows
-
-
 # ------------------------------------------------------------------------- PPO
 def run_ppo(session: Session):
     """Brax PPO on the true world, one seed after another (each checkpointed when done),
     validated on the same starts."""
-    import numpy as np
-    from harness import report
-    from mpqjax import ppo
 
     s, args, prog = session, session.args, session.prog
     # runs written before presets existed used the mpqjax settings
@@ -559,8 +441,6 @@ def run_ppo(session: Session):
 
 def _ppo_seeds(session, config, bar):
     """The seed loop of run_ppo: train and validate each seed not done yet, checkpoint after each."""
-    import numpy as np
-    from mpqjax import ppo
 
     s, args, done = session, session.args, session.prog["ppo_done"]
     for seed in s.seeds:
@@ -584,28 +464,14 @@ def _ppo_seeds(session, config, bar):
         save_progress(s)
 
 
-def ppo_rows(prog):
-    if "ppo" not in prog["methods"]:
-        return []
-    rows = [{"method": "ppo", "seed": int(seed), "env_step": st, "reward": r}
-            for seed, run in prog["ppo_done"].items() for st, r in zip(run["steps"], run["reward"])]
-    if prog.get("has_success"):
-        rates = [r for run in prog["ppo_done"].values() for r in run["success"]]
-        for row, rate in zip(rows, rates):
-            row["success_rate"] = rate
-    return rows
-
-
 # ------------------------------------------------------------------------- one run, start to end
 def start_jax(devices: Optional[int], cluster_cfg: Optional[dict] = None):
     """JAX with the persistent compilation cache; on a CPU every core becomes a device; joined
     to the run's other processes if there are (before anything starts JAX's backends)."""
-    import jax
     cluster.initialize(cluster_cfg)
     cache = os.environ.get("MPQJAX_CACHE_DIR", os.path.expanduser("~/.cache/mpqjax/xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from mpqjax import sharding
     sharding.use_cpu_cores(max(devices or 1, sharding.available_cores()))
     return jax
 
@@ -613,12 +479,9 @@ def start_jax(devices: Optional[int], cluster_cfg: Optional[dict] = None):
 def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py",
              show_bars=True, on_units=None, resume_root=None) -> Session:
     """A Session for a checked run: new (``prog`` None: creates ``out``) or resumed."""
-    import jax
-    import mpqjax.envs as envs
-    from harness import cli
     env = envs.make(args.env, physics=args.physics)
-    mesh = cli.planner_mesh(jax, args)  # before creating out: a bad --devices writes nothing
-    traj_mesh = cli.trajectory_mesh(jax, args, mesh)
+    mesh = planner_mesh(args)  # before creating out: a bad --devices writes nothing
+    traj_mesh = trajectory_mesh(args, mesh)
     rows = 1 if traj_mesh is None else int(traj_mesh.shape["trajectories"])
     if prog is None:
         args.processes, args.trajectory_rows = cluster.count(), rows
@@ -630,7 +493,7 @@ def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py"
     else:
         was = (getattr(args, "processes", 1), getattr(args, "trajectory_rows", 1))
         if was != (cluster.count(), rows):
-            raise cli.UsageError(
+            raise UsageError(
                 f"--resume {resume_root or out}: the run was started by {was[0]} process(es) "
                 f"splitting its trajectories {was[1]} way(s); resume it the same way (now "
                 f"{cluster.count()} process(es), {rows} way(s)): its checkpoints hold that split")
@@ -643,17 +506,68 @@ def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py"
 
 
 def dict_args(args, out):
-    import argparse
     d = dict(vars(args), out=out)
     d.pop("resume", None)
     return argparse.Namespace(**d)
 
 
+def trajectory_mesh(args, particle_mesh):
+    """Several processes: the mesh whose rows split the trajectories (each row a group of one
+    process's devices, as many as split the particles: one for --physics c); else None."""
+    if cluster.count() == 1:
+        return None
+    if "ppo" in args.methods:
+        raise UsageError(cluster.PPO_ONE_PROCESS)
+    per_group = 1 if particle_mesh is None else particle_mesh.size
+    devices = jax.devices()
+    if getattr(args, "physics", "mjx") == "c":  # C MuJoCo's pool already uses a host's cores
+        devices = [d for d in devices if d.id == min(e.id for e in devices
+                                                     if e.process_index == d.process_index)]
+    return sharding.trajectory_mesh(per_group, devices)
+
+
+def planner_mesh(args):
+    """The mesh the particles are split over, or None for one device; raises UsageError."""
+    if getattr(args, "physics", "mjx") == "c":
+        if args.devices not in (None, 1):
+            raise UsageError(f"--devices {args.devices} splits MJX's particles; with --physics c "
+                             "C MuJoCo's thread pool already uses every core (drop --devices)")
+        return None
+    devices = jax.local_devices()
+    n = cli.planner_devices(args, len(devices))
+    if n > len(devices):
+        raise UsageError(f"--devices {n}: this machine has {len(devices)} "
+                         f"{jax.default_backend()} device(s)")
+    return sharding.particle_mesh(devices[:n]) if n > 1 else None
+
+
+def build_results(session: Session):
+    """(results dict, csv rows) of a finished run, from its progress record only."""
+    s, prog, args = session, session.prog, session.args
+    d = s.env.defaults
+    methods = {m: prog["methods"][m] for m in method_order(args.methods, s.grid)}
+    rows = prog["rows"] + mpq_rows(prog) + ppo_rows(prog)
+    config = dict(prog["args"])
+    config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
+                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
+                  value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
+                  terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
+    results = {"env": args.env, "task_options": getattr(s.env, "options", None),
+               "config": config, "versions": report.versions(),
+               "physics": getattr(args, "physics", "mjx"),
+               "machine": dict(report.machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
+               "methods": methods, "timing": prog["timing"]}
+    if "mppi-true" in methods:
+        results["sample_efficiency"] = report.sample_efficiency(methods)
+    results, flagged = report.finite_only(results)
+    if flagged:
+        results["nonfinite"] = flagged  # fields that were NaN or inf, written as null
+    return results, rows
+
+
 def finish(session: Session, plot: bool = True):
     """results.json, curves.csv, curves.png and SHA256SUMS of a finished run; its results."""
-    import jax
-    from harness import report
-    results, rows = report.build_results(session, jax)
+    results, rows = build_results(session)
     plot_fn = (lambda path: report.plot(results, rows, path, session.args)) if plot else None
     if cluster.is_main():
         report.write_results(session.out, results, rows, plot_fn, q_writer(session))
@@ -664,7 +578,6 @@ def finish(session: Session, plot: bool = True):
 def q_writer(session: Session) -> Optional[Callable[[str], None]]:
     """Writes the finished MPQ(λ) trajectories' Qhat (``checkpoint.save_q``: rows in the order
     grid point, then seed), or None when the run trained none."""
-    from mpqjax import checkpoint
     if session.q_final is None:
         return None
     params, obs_stats = session.q_final
@@ -676,9 +589,7 @@ def q_writer(session: Session) -> Optional[Callable[[str], None]]:
 def failure_line(session: Optional[Session], error: BaseException) -> str:
     """One line for anything unexpected: what failed and where the last good checkpoint is
     (MPQJAX_TRACEBACK=1 also prints the traceback, for developers)."""
-    from mpqjax import checkpoint
     if os.environ.get("MPQJAX_TRACEBACK") == "1":
-        import traceback
         traceback.print_exception(error)
     text = str(error).strip().splitlines()
     first = text[0] if text else ""

@@ -23,7 +23,8 @@ import shutil
 import sys
 from typing import Optional
 
-from harness.cli import UsageError
+from harness import cluster
+from harness.errors import UsageError
 
 SUMS = "SHA256SUMS"
 LOCK = ".lock"
@@ -67,7 +68,6 @@ def claim(path: str, flag: str = "--resume") -> None:
     """Holds ``path`` for this process until it exits; raises UsageError (naming the holder) if
     another process holds it. Only the main process of a multi-process run holds the lock; every
     process agrees on the refusal. A folder that does not exist is left to the caller's checks."""
-    from harness import cluster
     why = _claim_here(path, flag) if cluster.is_main() and os.path.isdir(path) else None
     if cluster.any_true(why is not None):
         raise UsageError(why or f"{flag} {path}: the folder is in use (see the main process)")
@@ -182,7 +182,6 @@ def newest_good_checkpoint(out: str, prog_name: str = "run.py", damaged: Optiona
             raise UsageError(f"--resume {out}: no checkpoint passes its digest ({detail}); "
                              "nothing to resume from")
         raise UsageError(f"--resume {out}: no checkpoint found in {ckpt_dir}")
-    from harness import cluster
     damaged = damaged or os.path.join(out, "damaged-checkpoints")
     then = (f"resuming from checkpoint {step}" if step is not None
             else "none passes its digest, so it begins again")

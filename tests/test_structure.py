@@ -1,0 +1,58 @@
+"""The harness's shape: its import graph has no circle, and the modules the scripts check their
+input with load no JAX (so bad input is answered before JAX, MuJoCo and the tasks load)."""
+
+import ast
+import os
+import subprocess
+import sys
+
+import commands
+
+HARNESS = os.path.join(commands.EXPERIMENTS, "harness")
+LIGHT = ["cli", "cluster", "errors", "progress", "store", "report", "panels", "parts",
+         "figure_report"]
+
+
+def _imports(path):
+    """The harness modules one file imports, anywhere in it (function bodies too)."""
+    found = set()
+    for node in ast.walk(ast.parse(open(path).read())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            if node.module == "harness":
+                found.update(a.name for a in node.names)
+            elif node.module.startswith("harness."):
+                found.add(node.module.split(".")[1])
+        elif isinstance(node, ast.Import):
+            found.update(a.name.split(".")[1] for a in node.names
+                         if a.name.startswith("harness."))
+    return found
+
+
+def test_the_harness_import_graph_has_no_circle():
+    mods = {f[:-3] for f in os.listdir(HARNESS) if f.endswith(".py") and f != "__init__.py"}
+    graph = {m: _imports(os.path.join(HARNESS, m + ".py")) & mods for m in mods}
+    assert graph["runner"] >= {"cli", "cluster", "progress", "report", "store"}  # it parses them
+    state = {}
+
+    def visit(m, path):
+        state[m] = "open"
+        for n in sorted(graph[m]):
+            assert state.get(n) != "open", "import circle: " + " -> ".join(path + [n])
+            if n not in state:
+                visit(n, path + [n])
+        state[m] = "done"
+
+    for m in sorted(mods):
+        if m not in state:
+            visit(m, [m])
+
+
+def test_the_input_checking_modules_load_no_jax():
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "import %s\n"
+            "heavy = [m for m in ('jax', 'mujoco', 'mpqjax.envs', 'numpy') if m in sys.modules]\n"
+            "assert not heavy, heavy\n") % (commands.EXPERIMENTS,
+                                            ", ".join("harness." + m for m in LIGHT))
+    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
