@@ -29,22 +29,18 @@ def _imports(path):
 
 
 def test_the_harness_import_graph_has_no_circle():
+    """Layers, as harness/__init__.py lists them: each module imports only those above it, so
+    the graph has no circle and the list a newcomer reads is the true one."""
+    import re
+    doc = open(os.path.join(HARNESS, "__init__.py")).read()
+    order = [n for line in doc.splitlines() if line.startswith("- ")
+             for n in re.findall(r"``(\w+)``", line.split(":")[0])]
     mods = {f[:-3] for f in os.listdir(HARNESS) if f.endswith(".py") and f != "__init__.py"}
-    graph = {m: _imports(os.path.join(HARNESS, m + ".py")) & mods for m in mods}
-    assert graph["runner"] >= {"cli", "cluster", "progress", "report", "store"}  # it parses them
-    state = {}
-
-    def visit(m, path):
-        state[m] = "open"
-        for n in sorted(graph[m]):
-            assert state.get(n) != "open", "import circle: " + " -> ".join(path + [n])
-            if n not in state:
-                visit(n, path + [n])
-        state[m] = "done"
-
-    for m in sorted(mods):
-        if m not in state:
-            visit(m, [m])
+    assert sorted(order) == sorted(mods)  # every module listed once
+    for i, m in enumerate(order):
+        below = (_imports(os.path.join(HARNESS, m + ".py")) & mods) - set(order[:i])
+        assert not below, f"{m} imports {sorted(below)}, listed below it (a circle, or a stale list)"
+    assert _imports(os.path.join(HARNESS, "runner.py")) >= {"cli", "progress", "report", "store"}
 
 
 def test_the_input_checking_modules_load_no_jax():
