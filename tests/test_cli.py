@@ -118,6 +118,7 @@ def test_a_ppo_preset_brings_its_own_budget_unless_given():
         assert a.ppo_steps % ppo.preset(a.ppo_preset).samples_per_iteration == 0
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "run"
     r = run(*TINY, "--out", str(out), "--tensorboard")
@@ -158,6 +159,7 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert (out / "results.json").read_text() == before
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_tiny_peg_run_reports_success_rate(tmp_path):
     """A task with a success criterion: success rates in results.json, curves.csv and the table."""
     out = tmp_path / "peg"

@@ -136,6 +136,7 @@ def one_process(tmp_path_factory):
     return _curves(out)
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_two_processes_killed_then_resumed_equal_one_process(one_process, tmp_path):
     out = str(tmp_path / "two")
     procs = _start([*FLAGS, "--out", out], _free_port())

@@ -16,6 +16,8 @@ import commands
 from commands import RUN
 from test_reliability import FLAGS
 
+pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
+
 HOOK = textwrap.dedent("""
     import sys, builtins
     _real_import = builtins.__import__

@@ -19,6 +19,8 @@ sys.path.insert(0, os.path.join(ROOT, "experiments"))
 import commands  # noqa: E402
 from test_reliability import hold_folder  # noqa: E402
 
+pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
+
 TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
         "--seeds", "2", "--devices", "1", "--no-progress"]

@@ -16,6 +16,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 
 from test_reliability import FLAGS, _results, _run, _start_and_wait, uninterrupted  # noqa: F401
 
+pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
+
 
 @pytest.fixture(scope="module")
 def stopped(tmp_path_factory):

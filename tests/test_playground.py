@@ -95,6 +95,7 @@ def test_bias_scales_the_fields_and_reaches_the_physics(task):
     np.testing.assert_allclose(np.asarray(s_b.data.qvel), v_biased, atol=1e-5)
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 @needs_extra
 def test_tiny_cli_run_end_to_end(tmp_path):
     out = str(tmp_path / "run")

@@ -36,6 +36,7 @@ def test_action_map_covers_the_actuator_range():
     np.testing.assert_allclose(brax_env.to_env_action(Box, jnp.array([0.0, 0.0])), [0.0, 0.5])
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_tiny_ppo_run_uses_the_shared_starts(cartpole):
     starts = evaluate.validation_starts(cartpole, 3)
     cfg = ppo.PPOConfig(num_envs=8, unroll_length=5, batch_size=8, num_minibatches=2)

@@ -61,6 +61,7 @@ def uninterrupted(tmp_path_factory):
     return _results(out)
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_sigkill_then_resume_gives_identical_results(uninterrupted, tmp_path):
     """Also same-seed determinism across processes: the killed process's checkpointed state is
     what the resumed run goes on from, so any difference from the uninterrupted run's would show
@@ -77,6 +78,7 @@ def test_sigkill_then_resume_gives_identical_results(uninterrupted, tmp_path):
     assert _results(out) == uninterrupted
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_sigint_checkpoints_and_exits_cleanly(uninterrupted, tmp_path):
     out = str(tmp_path / "interrupted")
     proc = _start_and_wait(out, 3)
@@ -109,6 +111,7 @@ def hold_folder(path):
     return proc
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_a_folder_in_use_is_refused(uninterrupted, tmp_path):
     """A --resume (or a new run) on the folder of a run that is still going exits 2 naming the
     holder, before it reads a checkpoint: it would take the live run's half-written checkpoint
@@ -133,6 +136,7 @@ def test_a_folder_in_use_is_refused(uninterrupted, tmp_path):
     assert again.returncode == 2 and "has finished" in again.stderr
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_second_signal_stops_at_once(uninterrupted, tmp_path):
     """End to end: two SIGTERMs give exit code 143, no traceback, and a run that resumes from its
     last good checkpoint to the uninterrupted run's numbers (where the second lands in the block

@@ -153,6 +153,7 @@ def test_normalized_observations_use_the_running_statistics():
     assert plain.init(jax.random.PRNGKey(0), hp).obs_stats is None
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_mpq_learns_to_beat_biased_mppi():
     """A 2-step planner on a biased model is myopic; MPQ's learned terminal Q fixes that."""
     env, trainer, hp, starts = _toy(2000)
