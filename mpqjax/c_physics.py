@@ -1,12 +1,13 @@
 """C MuJoCo as a pure JAX function: whole batches of rollouts in one host callback.
 
-MJX-JAX on a CPU pays 4-7x C MuJoCo's cost for contact-rich scenes (DESIGN.md sec. 7). On a CPU a
-task can instead step C MuJoCo from inside the same jitted, scanned program: ``CPhysics.rollout``
-is a ``jax.pure_callback`` that runs ``mujoco.rollout.Rollout`` (a C++ thread pool kept alive for
-the life of the object) on every row of the batch at once. Under ``vmap`` (particles, seeds,
-validation episodes, a bias grid) it stays **one** host call: the callback uses
-``vmap_method="expand_dims"``, so each ``vmap`` level adds a leading axis (of size 1 for the
-arguments it does not batch) and the callback broadcasts them itself.
+MJX-JAX on a CPU pays several times C MuJoCo's cost for contact-rich scenes (the README's
+"Measured here", from ``benchmarks/``). On a CPU a task can instead step C MuJoCo from inside
+the same jitted, scanned program: ``CPhysics.rollout`` is a ``jax.pure_callback`` that runs
+``mujoco.rollout.Rollout`` (a C++ thread pool kept alive for the life of the object) on every
+row of the batch at once. Under ``vmap`` (particles, seeds, validation episodes, a bias grid)
+it stays **one** host call: the callback uses ``vmap_method="expand_dims"``, so each ``vmap``
+level adds a leading axis (of size 1 for the arguments it does not batch) and the callback
+broadcasts them itself.
 
 The models stay traced: the task names the ``mjx.Model`` fields its bias may change (masses,
 inertias, frictions); their values travel into the callback with the states, and each distinct

@@ -129,14 +129,6 @@ def newest_valid(directory: str) -> tuple[Optional[int], list[tuple[int, str]]]:
     return None, failed
 
 
-def latest_step(directory: str) -> Optional[int]:
-    """The newest complete checkpoint's step (by orbax's account; not verified), or None."""
-    if not os.path.isdir(directory):
-        return None
-    with _manager(directory) as mngr:
-        return mngr.latest_step()
-
-
 def restore_metadata(directory: str, step: Optional[int] = None) -> dict:
     """The JSON metadata of checkpoint ``step`` (default: the newest)."""
     with _manager(directory) as mngr:
