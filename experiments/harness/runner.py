@@ -10,7 +10,8 @@ program, vmapped over b and the seeds.
 ``Session`` holds what a run carries: settings, compiled-in sizes, the traced hyperparameters,
 the output folder, the progress record that every checkpoint saves (``harness.progress``), and
 the hooks for progress bars. This is the module that loads JAX, MuJoCo and the tasks: the scripts
-import it once their input is checked, so bad input is answered before any of that loads.
+import it once their flags are checked, so input errors that need no task are answered before
+any of that loads.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from harness.progress import (LABELS, baseline_label, baseline_specs, mpq_key,
                               method_order, model_steps_mpq_block, model_steps_validation,
                               mpq_rows, new_progress, ppo_rows)
 from mpqjax import checkpoint, evaluate, mppi, ppo, sharding, train
+
 
 class Stop(Exception):
     """Ends the run early with a message and an exit code (interrupt, divergence, failure)."""
