@@ -155,7 +155,8 @@ def write_program(sub, results, rows):
     and a later --merge read), and the learned Q of the one part its MPQ(λ) curves come from,
     where that part kept it."""
     os.makedirs(sub, exist_ok=True)
-    src = results.get("mpq_from", [])
-    src = os.path.join(src[0], os.path.basename(sub), report.Q_FILE) if len(src) == 1 else None
-    copy = (lambda path: shutil.copyfile(src, path)) if src and os.path.exists(src) else None
-    report.write_results(sub, results, rows, q_fn=copy)
+    parts = results.get("mpq_from", [])
+    if len(parts) == 1 and os.path.exists(q := os.path.join(parts[0], os.path.basename(sub),
+                                                            report.Q_FILE)):
+        shutil.copyfile(q, os.path.join(sub, report.Q_FILE))
+    report.write_results(sub, results, rows)

@@ -130,16 +130,15 @@ def csv_text(rows, fields=CSV_FIELDS):
 Q_FILE = "q_final.msgpack"
 
 
-def write_results(out, results, rows, plot_fn=None, q_fn=None):
-    """curves.csv, results.json, optionally the plot and the learned Qhat (``q_fn(path)``, to
-    ``Q_FILE``), then SHA256SUMS over them."""
+def write_results(out, results, rows, plot_fn=None):
+    """curves.csv, results.json and (optionally) the plot, then SHA256SUMS over them and over
+    the learned Qhat (``Q_FILE``) where the run wrote one."""
     store.write_atomic(os.path.join(out, "curves.csv"), csv_text(rows))
     store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
     names = ["results.json", "curves.csv"]
     if plot_fn is not None:
         plot_fn(os.path.join(out, "curves.png"))
-    if q_fn is not None:
-        q_fn(os.path.join(out, Q_FILE))
+    if os.path.exists(os.path.join(out, Q_FILE)):
         names.append(Q_FILE)
     store.seal(out, names)
 

@@ -72,7 +72,6 @@ class Session:
     keys: Any = None
     inputs: dict = dataclasses.field(default_factory=dict)  # the block program's device inputs
     clock: tuple = (0.0, 0.0)
-    q_final: Any = None  # (Q params, obs stats) [N, ...] of the finished MPQ(λ) trajectories
 
     @property
     def ckpt_dir(self):
@@ -331,7 +330,7 @@ def run_mpq(session: Session):
     finally:
         bar.close()  # before any stop message, so it starts on its own line
     n_traj = len(s.seeds) * len(s.grid)
-    s.q_final = s.get((state.q.params, state.obs_stats), n_traj)  # kept with the results
+    save_q_file(s, state, n_traj)
     has_success = s.env.success_steps is not None
     invalid = np.array([h["all_invalid_steps"] for h in history]).T * args.eval_every  # [N, V]
     reward = np.array([h["reward"] for h in history]).T  # [N, V]
@@ -572,20 +571,21 @@ def finish(session: Session, plot: bool = True):
     results, rows = build_results(session)
     plot_fn = (lambda path: report.plot(results, rows, path, session.args)) if plot else None
     if cluster.is_main():
-        report.write_results(session.out, results, rows, plot_fn, q_writer(session))
+        report.write_results(session.out, results, rows, plot_fn)
     cluster.barrier("results-written")  # the others may read them next (figures)
     return results, rows
 
 
-def q_writer(session: Session) -> Optional[Callable[[str], None]]:
-    """Writes the finished MPQ(λ) trajectories' Qhat (``checkpoint.save_q``: rows in the order
-    grid point, then seed), or None when the run trained none."""
-    if session.q_final is None:
-        return None
-    params, obs_stats = session.q_final
-    rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
-            for seed in session.seeds]
-    return lambda path: checkpoint.save_q(path, params, session.cfg.q_hidden, rows, obs_stats)
+def save_q_file(session: Session, state, n_traj: int) -> None:
+    """The finished MPQ(λ) trajectories' Qhat, to ``report.Q_FILE`` in the run folder
+    (``checkpoint.save_q``: rows in the order grid point, then seed). Written when MPQ(λ)
+    ends, not with the results: the checkpoints after it (PPO's) no longer hold its state."""
+    params, obs_stats = session.get((state.q.params, state.obs_stats), n_traj)
+    if cluster.is_main():
+        rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
+                for seed in session.seeds]
+        checkpoint.save_q(os.path.join(session.out, report.Q_FILE), params,
+                          session.cfg.q_hidden, rows, obs_stats)
 
 
 def failure_line(session: Optional[Session], error: BaseException) -> str:
