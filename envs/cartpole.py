@@ -67,7 +67,7 @@ class CartpoleSwingup(Env):
 
     c_fields = BIASED_FIELDS
     # No contacts: MJX's training program, particles split over the cores, beats C MuJoCo's
-    # callback here (benchmarks/protocol.py: 10.4 vs 22.7 ms per step of 3 seeds, README)
+    # callback here (benchmarks/protocol.py --physics mjx c; docs/performance.md)
     cpu_physics = "mjx"
 
     def __init__(self, xml_path: str = XML_PATH, physics: str = "mjx"):

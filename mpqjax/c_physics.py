@@ -1,7 +1,7 @@
 """C MuJoCo as a pure JAX function: whole batches of rollouts in one host callback.
 
-MJX-JAX on a CPU pays several times C MuJoCo's cost for contact-rich scenes (the README's
-"Measured here", from ``benchmarks/``). On a CPU a task can instead step C MuJoCo from inside
+MJX-JAX on a CPU pays several times C MuJoCo's cost for contact-rich scenes (measured by
+``benchmarks/``; docs/performance.md). On a CPU a task can instead step C MuJoCo from inside
 the same jitted, scanned program: ``CPhysics.rollout`` is a ``jax.pure_callback`` that runs
 ``mujoco.rollout.Rollout`` (a C++ thread pool kept alive for the life of the object) on every
 row of the batch at once. Under ``vmap`` (particles, seeds, validation episodes, a bias grid)

@@ -5,9 +5,9 @@ rotations, 6-vectors against the nv x nv mass matrix) and, for a dense mass matr
 factorisation and two triangular solves. Vmapped over a planner's particles, XLA:CPU runs each
 tiny ``dot_general`` as a batched matrix product and each factorisation as a LAPACK call per batch
 element (``lapack_spotrf_ffi``, ``lapack_strsm_ffi``): neither fuses with its neighbours nor
-vectorises over the batch. Written as broadcast multiplies and sums they do both. Measured on a
-2-core AMD EPYC (README "Small linear algebra on XLA CPU"): a planning batch of MJX steps takes
-0.79x (cartpole), 0.85x (peg) and 0.91x (pen) the time of MJX's own code.
+vectorises over the batch. Written as broadcast multiplies and sums they do both: a planning
+batch of every task's MJX steps gets faster on a CPU (``benchmarks/task_step.py --variants mjx
+mjx_stock``; docs/performance.md, "Small linear algebra on XLA CPU").
 
 ``elementwise_linalg(fn)`` traces ``fn`` to a jaxpr and evaluates it equation by equation with
 

@@ -47,7 +47,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="physics of the true world and of every planner: mjx (MJX-JAX, the one "
                         "for GPUs) or c (C MuJoCo on the CPU's cores, one host call per planned "
                         "horizon; mpqjax.c_physics) [default on a CPU: the faster one for the "
-                        "task (benchmarks/protocol.py, README): mjx for cartpole, c for peg, "
+                        "task (benchmarks/protocol.py, docs/performance.md): mjx for cartpole, c for peg, "
                         "peg-mass and pen; on a GPU: mjx]")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))

@@ -474,7 +474,21 @@ def start_jax(devices: Optional[int], cluster_cfg: Optional[dict] = None):
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     sharding.use_cpu_cores(max(devices or 1, sharding.available_cores()))
+    if cluster.is_main():  # a GPU user who installed the CPU build of jax sees it here at once
+        print(devices_line(), flush=True)
     return jax
+
+
+def devices_line() -> str:
+    """One line naming the devices JAX found, e.g. ``JAX 0.9.2 devices: 2 x cpu``."""
+    kinds = {}
+    for d in jax.devices():
+        name = d.platform if d.platform == "cpu" else f"{d.platform} ({d.device_kind})"
+        kinds[name] = kinds.get(name, 0) + 1
+    found = ", ".join(f"{n} x {k}" for k, n in kinds.items())
+    hint = ("" if jax.default_backend() != "cpu" else
+            "; no GPU in use (for an NVIDIA GPU: pip install \".[cuda12]\")")
+    return f"JAX {jax.__version__} devices: {found}{hint}"
 
 
 def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py",

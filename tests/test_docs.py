@@ -1,0 +1,116 @@
+"""The documentation: every Python block of the README and of docs/ runs as printed, and the site
+builds in mkdocs' strict mode (a broken link, anchor or API reference fails) with the command-line
+page generated from the parsers."""
+
+import glob
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from commands import ROOT
+
+PAGES = ["README.md"] + sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md"))
+                               if not os.path.islink(p))
+
+
+def _blocks():
+    """(page, index, code) of every ```python block."""
+    out = []
+    for page in PAGES:
+        text = open(os.path.join(ROOT, page), encoding="utf-8").read()
+        for i, code in enumerate(re.findall(r"```python\n(.*?)```", text, re.S)):
+            out.append((page, i, code))
+    return out
+
+
+BLOCKS = _blocks()
+
+
+def _run(page, code, capsys):
+    """Runs one block; a block that sets JAX's device count runs in a fresh interpreter."""
+    if "use_cpu_cores(" in code:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           cwd=ROOT, timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return r.stdout.split()
+    exec(compile(code, page, "exec"), {"__name__": "__docs__"})
+    return capsys.readouterr().out.split()
+
+
+def test_pages_have_their_examples():
+    pages = {p for p, _, _ in BLOCKS}
+    assert {"README.md", "docs/library.md", "docs/algorithm.md"} <= pages, pages
+
+
+@pytest.mark.parametrize("page,index,code", BLOCKS, ids=[f"{p}:{i}" for p, i, _ in BLOCKS])
+def test_python_block_runs(page, index, code, capsys):
+    printed = _run(page, code, capsys)
+    if "blended_q(jnp.array([1.0, 2.0, 3.0]), jnp.array([5.0, 4.0, 3.0, 2.0]), 0.99, 0.5)" in code:
+        from test_blend import eq9_brute_force
+        want = eq9_brute_force([1.0, 2.0, 3.0], [5.0, 4.0, 3.0, 2.0], 0.99, 0.5)
+        assert abs(float(printed[-1]) - want) < 1e-4  # the printed blended_q is eq. 9's value
+    if "class Cart1D(Env)" in code:
+        out = " ".join(printed)
+        assert "(2, 3, 4) [ 0 100 200]" in out
+        rewards = [float(x) for x in re.findall(r"-?\d+\.\d+", out.split("[")[-1])]
+        assert len(rewards) == 3 and all(r < 0 for r in rewards)
+        assert rewards[-1] > rewards[0]  # 200 steps of MPQ(λ) already beat the untrained start
+    if "print(blended_q(costs, values, 0.99, 0.0))" in code:  # the algorithm page's limits
+        assert abs(float(printed[0]) - 5.0) < 1e-6
+        assert abs(float(printed[1]) - (1 + 0.99 * 2 + 0.99 ** 2 * 3 + 0.99 ** 3 * 2)) < 1e-4
+    if "sharding.replicated(plan, mesh)" in code:
+        assert printed[0] == "2"  # the plan really ran split over two devices
+
+
+def _build(root, out):
+    # not -q: mkdocs' quiet mode also stops strict mode from counting the warnings
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(out)],
+                          capture_output=True, text=True, cwd=root, timeout=600,
+                          env=dict(os.environ, NO_MKDOCS_2_WARNING="1"))
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    out = tmp_path_factory.mktemp("site")
+    r = _build(ROOT, out)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
+    return out
+
+
+def test_broken_link_fails_the_build(tmp_path):
+    """The build as the suite runs it refuses a page with a link to nowhere."""
+    shutil.copytree(os.path.join(ROOT, "docs"), tmp_path / "docs")  # symlinks copied as files
+    shutil.copy(os.path.join(ROOT, "mkdocs.yml"), tmp_path)
+    for name in ("mpqjax", "experiments"):
+        os.symlink(os.path.join(ROOT, name), tmp_path / name)
+    with open(tmp_path / "docs" / "index.md", "a") as f:
+        f.write("\nSee [the missing page](missing.md).\n")
+    r = _build(tmp_path, tmp_path / "site")
+    assert r.returncode != 0 and "missing.md" in r.stdout + r.stderr
+
+
+def test_site_builds_strictly(site):
+    for page in ("index.html", "getting-started/index.html", "REPRODUCTION/index.html",
+                 "api/index.html", "cli/index.html"):
+        assert (site / page).is_file(), page
+    repro = (site / "REPRODUCTION" / "index.html").read_text()
+    for img in re.findall(r'<img[^>]*src="([^"]+)"', repro):  # the figures travel with the site
+        assert (site / "REPRODUCTION" / img).resolve().is_file(), img
+    assert "def blended_q" not in (site / "api" / "index.html").read_text()  # no source shown
+    assert "blended_q" in (site / "api" / "index.html").read_text()
+
+
+def test_cli_page_lists_every_flag(site):
+    sys.path.insert(0, os.path.join(ROOT, "docs"))
+    import hooks
+    html = (site / "cli" / "index.html").read_text()
+    for script in ("run", "figures"):
+        for action in hooks.parser(script)._actions:
+            if action.dest == "help":
+                continue
+            for flag in action.option_strings:
+                assert f"<code>{flag}</code>" in html, (script, flag)
