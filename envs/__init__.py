@@ -5,9 +5,29 @@ The source lives in the repository's top-level ``envs/`` folder and installs as 
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+import importlib
+from typing import TYPE_CHECKING, Callable, Optional
 
-from mpqjax.envs.base import PHYSICS, Env, TaskDefaults
+if TYPE_CHECKING:
+    from mpqjax.envs.base import Env
+
+# The registry and the tasks' options are plain data: checking a name (``known``, ``parse``)
+# imports no JAX and no MuJoCo; a task's module loads when ``make`` builds it.
+PHYSICS = ("mjx", "c")
+# the peg tasks' options, each value set with its default first (envs/peg.py reads them here)
+PEG_OPTIONS = {
+    "scoring": ("true-hole", "reading"),
+    "walls": ("true-hole", "reading"),
+    "model": ("authors", "v0"),
+    "success": ("count", "consecutive"),
+}
+PEG_V0 = {"scoring": "reading", "walls": "reading", "model": "v0", "success": "consecutive"}
+
+
+def __getattr__(name):  # ``mpqjax.envs.Env`` and ``TaskDefaults`` without an eager import
+    if name in ("Env", "TaskDefaults"):
+        return getattr(importlib.import_module("mpqjax.envs.base"), name)
+    raise AttributeError(f"module 'mpqjax.envs' has no attribute {name!r}")
 
 _REGISTRY: dict[str, Callable[..., Env]] = {}
 _OPTIONS: dict[str, Callable[[], dict]] = {}
@@ -143,13 +163,7 @@ def _peg(bias: str, name: str, preset: Optional[dict] = None) -> Callable[..., E
 
 
 def _peg_options() -> dict:
-    from mpqjax.envs.peg import OPTIONS
-    return OPTIONS
-
-
-def _peg_v0() -> dict:
-    from mpqjax.envs.peg import V0
-    return V0
+    return PEG_OPTIONS
 
 
 def _pen(physics: str) -> Env:
@@ -162,7 +176,7 @@ register("pen", _pen)
 register("peg", _peg("sensor", "peg"), _peg_options)
 register("peg-mass", _peg("mass", "peg-mass"), _peg_options)
 # the earlier peg task whole (results/peg-s1.0): its physics, scoring and walls
-register("peg-v0", lambda physics: _peg("sensor", "peg-v0", _peg_v0())(physics))
+register("peg-v0", lambda physics: _peg("sensor", "peg-v0", PEG_V0)(physics))
 
 __all__ = ["PHYSICS", "PLAYGROUND", "Env", "TaskDefaults", "canonical", "known", "make",
            "names", "parse", "register"]

@@ -16,41 +16,20 @@ a sweep over the bias factor is one compile.
 from __future__ import annotations
 
 import abc
-import dataclasses
 from typing import Any, Optional
 
 import chex
 import jax
 import numpy as np
 
+from mpqjax import envs
+from mpqjax.envs.defaults import TaskDefaults  # noqa: F401  (plain data; the tasks import it from here)
 from mpqjax.mjx_patch import import_mjx  # noqa: F401  (the tasks import it from here)
 
 
-@dataclasses.dataclass(frozen=True)
-class TaskDefaults:
-    """The paper's per-task settings (MPPI table and learning details)."""
-
-    horizon: int
-    particles: int
-    variance: float
-    temperature: float
-    filter_coeffs: tuple[float, float, float]
-    step_size: float
-    discount: float
-    buffer_size: int
-    batch_size: int
-    bias: float
-    lambda_0: float
-    lambda_final: float
-    total_steps: int
-    eval_every: int
-    eval_episodes: int
-    ppo_steps: int
-    ppo_eval_every: int
-    ppo_preset: str = "mpqjax"  # a key of mpqjax.ppo.PRESETS
 
 
-PHYSICS = ("mjx", "c")
+PHYSICS = envs.PHYSICS  # the backends, named once with the registry
 
 
 def put_model(m: Any) -> Any:

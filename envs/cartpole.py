@@ -27,7 +27,8 @@ import mujoco
 import numpy as np
 
 from mpqjax.envs import base
-from mpqjax.envs.base import Env, TaskDefaults, import_mjx
+from mpqjax.envs import defaults as task_defaults
+from mpqjax.envs.base import Env, import_mjx
 
 mjx = import_mjx()
 
@@ -55,15 +56,9 @@ class CartpoleSwingup(Env):
     name = "cartpole"
     obs_dim = 4
     action_dim = 1
-    episode_length = 100
     action_low = np.array([-1.0], np.float32)
     action_high = np.array([1.0], np.float32)
-    defaults = TaskDefaults(
-        horizon=32, particles=60, variance=0.45, temperature=0.1,
-        filter_coeffs=(1.0, 0.0, 0.0), step_size=1.0, discount=0.99,
-        buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
-        total_steps=100_000, eval_every=4000, eval_episodes=30,
-        ppo_steps=20_000_000, ppo_eval_every=40_000)
+    defaults, episode_length = task_defaults.TASKS["cartpole"]
 
     c_fields = BIASED_FIELDS
     # No contacts: MJX's training program, particles split over the cores, beats C MuJoCo's

@@ -62,8 +62,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mpqjax.envs import base
-from mpqjax.envs.base import Env, TaskDefaults, import_mjx
+from mpqjax.envs import PEG_OPTIONS, PEG_V0, base
+from mpqjax.envs import defaults as task_defaults
+from mpqjax.envs.base import Env, import_mjx
 
 mjx = import_mjx()
 
@@ -98,13 +99,7 @@ MODELS = {
 }
 
 # The task's options and their values; the first value is the default (the authors' task).
-OPTIONS = {
-    "scoring": ("true-hole", "reading"),
-    "walls": ("true-hole", "reading"),
-    "model": ("authors", "v0"),
-    "success": ("count", "consecutive"),
-}
-V0 = {"scoring": "reading", "walls": "reading", "model": "v0", "success": "consecutive"}
+OPTIONS, V0 = PEG_OPTIONS, PEG_V0  # defined with the registry, as plain data
 
 
 class PegModel(NamedTuple):
@@ -153,7 +148,7 @@ class PegInsertion(Env):
 
     obs_dim = 25
     action_dim = 7
-    episode_length = 75
+    episode_length = task_defaults.PEG_EPISODE_LENGTH
     substeps = SUBSTEPS
     action_low = -np.ones(7, np.float32)
     action_high = np.ones(7, np.float32)
@@ -180,12 +175,7 @@ class PegInsertion(Env):
         else:
             self.bias_range = (-1.0, None)
             self.bias_meaning = "the planner's peg mass and inertia x (1 + b)"
-        self.defaults = TaskDefaults(
-            horizon=20, particles=100, variance=0.25, temperature=0.1,
-            filter_coeffs=(0.25, 0.8, 0.0), step_size=0.9, discount=0.99,
-            buffer_size=3000, batch_size=64, bias=-1.0 if bias == "sensor" else 1.0,
-            lambda_0=1.0, lambda_final=0.85, total_steps=75_000, eval_every=3000,
-            eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000)
+        self.defaults = task_defaults.TASKS["peg" if bias == "sensor" else "peg-mass"][0]
         self.mj_model = mujoco.MjModel.from_xml_path(self.geometry.xml)
         mjx_model = self._mjx_model()
         self._mjx = base.put_model(mjx_model)

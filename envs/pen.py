@@ -43,7 +43,8 @@ import mujoco
 import numpy as np
 
 from mpqjax.envs import base
-from mpqjax.envs.base import Env, TaskDefaults, import_mjx
+from mpqjax.envs import defaults as task_defaults
+from mpqjax.envs.base import Env, import_mjx
 
 mjx = import_mjx()
 
@@ -177,19 +178,13 @@ class InHandPen(Env):
     name = "pen"
     obs_dim = 45
     action_dim = 24
-    episode_length = 75
     success_steps = 21  # DAPG: more than 20 steps with the goal achieved
     success_rule = "count"
     substeps = SUBSTEPS
     bias_meaning = "the planner's pen mass, inertia and friction x (1 + b)"
     action_low = -np.ones(24, np.float32)
     action_high = np.ones(24, np.float32)
-    defaults = TaskDefaults(
-        horizon=32, particles=100, variance=0.3, temperature=0.15,
-        filter_coeffs=(0.25, 0.8, 0.0), step_size=1.0, discount=0.99,
-        buffer_size=3000, batch_size=64, bias=1.0, lambda_0=1.0, lambda_final=0.85,
-        total_steps=75_000, eval_every=3000, eval_episodes=30,
-        ppo_steps=20_000_000, ppo_eval_every=40_000)
+    defaults, episode_length = task_defaults.TASKS["pen"]
 
     c_fields = ("body_mass", "body_inertia", "body_subtreemass", "pair_friction", "geom_friction")
 

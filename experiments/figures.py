@@ -110,6 +110,9 @@ def parse_sets(items):
             out[key] = int(value)
         except ValueError:
             raise cli.UsageError(f"--set {item}: {value!r} is not an integer")
+        if not 1 <= out[key] <= cli.INT32_MAX:  # answered here, before JAX loads
+            raise cli.UsageError(f"--set {item}: must be in [1, {cli.INT32_MAX}] (the "
+                                 "program's counters are int32)")
     return out
 
 

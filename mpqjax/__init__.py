@@ -29,9 +29,19 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "envs"))
         and _os.path.isfile(_os.path.join(_root, "pyproject.toml"))):
     __path__.append(_root)
 
-from mpqjax import blend, buffer, evaluate, mppi, q_network, schedule, sharding, train
-from mpqjax.blend import blended_q
+import importlib as _importlib
 
 __version__ = "0.1.0"
 __all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_network", "schedule",
            "sharding", "train"]
+
+
+def __getattr__(name):
+    # Submodules load on first use (PEP 562): ``import mpqjax.envs`` to check a task name, as the
+    # scripts do before anything else, then loads no JAX. ``mpqjax.mppi`` and
+    # ``from mpqjax import mppi, blended_q`` work as with eager imports.
+    if name == "blended_q":
+        return _importlib.import_module("mpqjax.blend").blended_q
+    if name in __all__:
+        return _importlib.import_module(f"mpqjax.{name}")
+    raise AttributeError(f"module 'mpqjax' has no attribute {name!r}")

@@ -45,6 +45,7 @@ def test_list_and_bad_input():
     assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
     for args, words in [(["nope"], "unknown panel"), (["decay-h32", "--scale", "0"], "--scale"),
                         (["decay-h32", "--set", "horizon=3"], "KEY one of"),
+                        (["decay-h32", "--set", "steps=-5"], "must be in [1, "),
                         ([], "name a panel"),
                         (["fixed-lambda", "--no-ppo", "--curves", "λ=0.3"], "unknown curve 'λ=0.3'"),
                         (["fixed-lambda", "--curves", "λ=0.9"], "add --no-ppo"),

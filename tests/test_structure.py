@@ -46,9 +46,36 @@ def test_the_harness_import_graph_has_no_circle():
 def test_the_input_checking_modules_load_no_jax():
     code = ("import sys; sys.path.insert(0, %r)\n"
             "import %s\n"
-            "heavy = [m for m in ('jax', 'mujoco', 'mpqjax.envs', 'numpy') if m in sys.modules]\n"
+            "heavy = [m for m in ('jax', 'mujoco', 'numpy', 'mpqjax.envs.base') if m in sys.modules]\n"
+            "assert not heavy, heavy\n"
+            # the scripts check a task's name and options this way before JAX loads
+            "import mpqjax.envs as envs\n"
+            "assert envs.known('peg:walls=reading') and not envs.known('nosuch')\n"
+            "assert 'bad option' in envs.unknown_message('peg:walls=x')\n"
+            "heavy = [m for m in ('jax', 'mujoco', 'numpy') if m in sys.modules]\n"
             "assert not heavy, heavy\n") % (commands.EXPERIMENTS,
                                             ", ".join("harness." + m for m in LIGHT))
     r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_plain_input_errors_are_answered_before_jax_loads():
+    """A range error, an unknown task or method, a bad task option: exit 2 from run.py's main
+    with JAX, MuJoCo and NumPy never imported (so in well under 2 s, not after the 5-20 s of
+    loading them)."""
+    cases = [["--steps", "-5"], ["--lambda", "2"], ["--temperature", "0"], ["--discount", "nan"],
+             ["--env", "nosuch"], ["--env", "peg:walls=x"], ["--methods", "foo"],
+             ["--eval-every", "3000"], ["--env", "pen", "--steps", "1000"]]
+    code = ("import importlib.util, sys\n"
+            "spec = importlib.util.spec_from_file_location('run', %r)\n"
+            "run = importlib.util.module_from_spec(spec); spec.loader.exec_module(run)\n"
+            "for argv in %r:\n"
+            "    assert run.main(argv) == 2, argv\n"
+            "heavy = [m for m in ('jax', 'mujoco', 'numpy') if m in sys.modules]\n"
+            "assert not heavy, heavy\n") % (commands.RUN, cases)
+    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == len(cases) and all(l.startswith("run.py: error: ") for l in lines), lines

@@ -14,6 +14,7 @@ import os
 
 from harness import cluster
 from harness.errors import UsageError
+from mpqjax.envs import defaults as task_defaults
 
 METHODS = ("mpq", "mppi-true", "mppi-biased", "ppo")
 INT32_MAX = 2**31 - 1
@@ -52,34 +53,34 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma list of: " + ", ".join(METHODS))
     p.add_argument("--steps", type=int, default=None,
-                   help="MPQ(λ) training steps (real env steps) per seed [task: cartpole 100000; peg, pen 75000]")
+                   help="MPQ(λ) training steps (real env steps) per seed " + task_defaults.help_text('total_steps'))
     p.add_argument("--seeds", type=int, default=3, help="number of training seeds, run as one batch")
     p.add_argument("--seed", type=int, default=0, help="first training seed (seeds are seed..seed+n-1)")
     p.add_argument("--eval-every", type=int, default=None,
-                   help="training steps between validations; must divide --steps [task: cartpole 4000; peg, pen 3000]")
+                   help="training steps between validations; must divide --steps " + task_defaults.help_text('eval_every'))
     p.add_argument("--eval-episodes", type=int, default=None,
-                   help="fixed validation start states (episodes per validation) [task: 30]")
+                   help="fixed validation start states (episodes per validation) " + task_defaults.help_text('eval_episodes'))
     p.add_argument("--episode-length", type=int, default=None,
-                   help="steps per training and validation episode [task: cartpole 100; peg, pen 75]")
+                   help="steps per training and validation episode " + task_defaults.help_text('episode_length'))
     p.add_argument("--lambda", dest="lambda_0", metavar="LAMBDA", type=float, default=None,
-                   help="initial λ in [0, 1] [task: 1.0]")
+                   help="initial λ in [0, 1] " + task_defaults.help_text('lambda_0'))
     p.add_argument("--lambda-final", type=float, default=None,
                    help="λ at the end of training, in (0, --lambda]; equal to --lambda for a "
-                        "constant λ [task: cartpole 0.75; peg, pen 0.85]")
-    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H [task: cartpole 32, peg 20, pen 32]")
-    p.add_argument("--particles", type=int, default=None, help="MPPI particles K [task: cartpole 60, peg 100, pen 100]")
+                        "constant λ " + task_defaults.help_text('lambda_final'))
+    p.add_argument("--horizon", type=int, default=None, help="MPPI horizon H " + task_defaults.help_text('horizon'))
+    p.add_argument("--particles", type=int, default=None, help="MPPI particles K " + task_defaults.help_text('particles'))
     p.add_argument("--iterations", type=int, default=1, help="MPPI iterations per real step")
-    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance [task: cartpole 0.45, peg 0.25, pen 0.3]")
-    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β [task: cartpole 0.1, peg 0.1, pen 0.15]")
-    p.add_argument("--discount", type=float, default=None, help="discount γ [task: 0.99]")
+    p.add_argument("--variance", type=float, default=None, help="MPPI noise variance " + task_defaults.help_text('variance'))
+    p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β " + task_defaults.help_text('temperature'))
+    p.add_argument("--discount", type=float, default=None, help="discount γ " + task_defaults.help_text('discount'))
     p.add_argument("--bias", type=float, default=None,
                    help="model bias factor b. cartpole: cart and pole masses x (1 + b), b > -1 "
                         "[-0.5]; peg: the planner puts the hole at hole + (-b)(reading - hole), "
                         "b in [-1, 0], -1 = noiseless-sensor model [-1]; peg-mass: peg mass x "
                         "(1 + b) [1]; pen: pen mass, inertia, friction x (1 + b) [1]")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate of the Q-network")
-    p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size [task: 64]")
-    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size [task: cartpole 1500; peg, pen 3000]")
+    p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size " + task_defaults.help_text('batch_size'))
+    p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size " + task_defaults.help_text('buffer_size'))
     p.add_argument("--updates-per-step", type=int, default=1, help="Adam steps per real step")
     p.add_argument("--normalize-obs", action="store_true",
                    help="standardise the Q-network's input by the running mean and std of the "
@@ -154,8 +155,41 @@ def parse_args(argv):
     check_session(args, argv)
     if args.resume is not None:
         return args
+    check_given(args)
     check_env_and_methods(args)
     return args
+
+
+def check_given(args) -> None:
+    """The range checks of the values given on the command line that need no task default, so
+    that they answer before anything imports JAX (``resolve`` checks them all again, defaults
+    filled in)."""
+    for name in SIZES:
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise UsageError(f"{flag(name)} must be >= 1, got {value}")
+        if value is not None and value > INT32_MAX:
+            raise UsageError(f"{flag(name)} = {value} overflows the program's int32 counters "
+                             f"(at most {INT32_MAX})")
+    for name in FLOATS:
+        value = getattr(args, name, None)
+        if value is not None and not math.isfinite(value):
+            raise UsageError(f"{flag(name)} must be a finite number, got {value}")
+    for name in ("lambda_0", "lambda_final", "discount"):
+        value = getattr(args, name, None)
+        if value is not None and not 0.0 <= value <= 1.0:
+            raise UsageError(f"{flag(name)} must be in [0, 1], got {value}")
+    for name in ("variance", "temperature", "lr"):
+        value = getattr(args, name, None)
+        if value is not None and not value > 0:
+            raise UsageError(f"--{name} must be > 0, got {value}")
+    known = task_defaults.of(args.env)  # a built-in task's defaults, as plain data
+    if known is not None:
+        d, _ = known
+        steps = d.total_steps if args.steps is None else args.steps
+        every = d.eval_every if args.eval_every is None else args.eval_every
+        if steps % every:
+            raise UsageError(f"--eval-every ({every}) must divide --steps ({steps})")
 
 
 def check_env_and_methods(args) -> None:
