@@ -26,6 +26,7 @@ nav:
   - Reliability: reliability.md
   - Environment variables: environment.md
   - Testing and contributing: testing.md
+  - Changelog: CHANGELOG.md
   - API reference: api.md
 hooks:
   - docs/hooks.py

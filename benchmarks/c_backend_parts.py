@@ -33,7 +33,6 @@ hits them alike; the ratios to ``pool`` and to ``floor_2t`` are printed and writ
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -56,7 +55,7 @@ def main(argv=None):
     import numpy as np
     import mpqjax.envs as envs
     from mpqjax.c_physics import model_fields
-    from planner_step import c_floor_fn, interleaved, replay_floor_fn
+    from planner_step import c_floor_fn, interleaved, replay_floor_fn, write_json
 
     K = args.particles or PAPER[args.env][0]
     H = args.horizon or PAPER[args.env][1]
@@ -124,12 +123,9 @@ def main(argv=None):
           + ", ".join(f"{k} {r:.2f}x" for k, r in over_pool.items()))
     print("over floor_2t: " + ", ".join(f"{k} {r:.2f}x" for k, r in ratios.items()))
     out = args.out or os.path.join("results", "benchmarks", f"c_backend_parts-{args.env}.json")
-    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump({"env": args.env, "particles": K, "horizon": H, "substeps": c.substeps,
-                   "threads": c.nthread, "cpu_count": os.cpu_count(), "repeats": args.repeats,
-                   "ms": parts, "over_pool": over_pool, "over_floor_2t": ratios}, fh, indent=2)
-    print(f"wrote {out}")
+    write_json(out, {"env": args.env, "particles": K, "horizon": H, "substeps": c.substeps,
+                     "threads": c.nthread, "repeats": args.repeats, "ms": parts,
+                     "over_pool": over_pool, "over_floor_2t": ratios})
     return 0
 
 

@@ -22,7 +22,6 @@ hold on this shared machine. Particles split over --devices (default: all cores)
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -48,7 +47,7 @@ def main(argv=None):
         return 2
 
     import jax
-    from planner_step import c_floor_fn, interleaved, split_variants
+    from planner_step import c_floor_fn, interleaved, split_variants, write_json
     variants, _ = split_variants(jax, args.devices)
     axis, wrap = variants.get("split", variants["one"])
     import jax.numpy as jnp
@@ -115,12 +114,7 @@ def main(argv=None):
               f"trajectory-step ({r['traj_step_vs_base']:.2f}x G={base}; {r['step_over_floor']:.2f}x "
               f"the C floor), validation {r['traj_validation_s']:.2f} s per trajectory "
               f"({r['traj_validation_vs_base']:.2f}x G={base}), compile {r['compile_s']:.1f} s")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"backend": jax.default_backend(), "cpu_count": os.cpu_count(),
-                   "devices": [str(d) for d in jax.devices()], "split": "split" in variants,
-                   "rows": list(rows.values())}, f, indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, {"split": "split" in variants, "rows": list(rows.values())})
     return 0
 
 

@@ -49,6 +49,20 @@ def compile_all(fns):
     return out, secs
 
 
+def write_json(path: str, data: dict) -> None:
+    """Writes a benchmark's result with the machine that made it (the CPU model from the OS, the
+    core count, JAX's backend and devices), so that every timing names its machine."""
+    import jax
+    from mpqjax import sharding
+    data = dict(data, machine={"cpu": sharding.cpu_model(), "cpu_count": os.cpu_count(),
+                               "backend": jax.default_backend(),
+                               "devices": [str(d) for d in jax.devices()]})
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(data, f, indent=2)
+    print(f"wrote {path}")
+
+
 def interleaved(calls, repeats):
     """Median seconds of each zero-argument callable, timed round-robin so that the machine's
     drifting load hits every variant alike (this CPU is shared: ratios, not absolutes)."""
@@ -263,11 +277,7 @@ def main(argv=None):
                       f"{row['mjx_rollout_stock_ms']:.2f} ms ({row['rollout_over_stock']:.2f}x), "
                       f"mpq {row['mpq_stock_ms']:.2f} ms ({row['mpq_over_stock']:.2f}x)"
                       f"{split_msg}", flush=True)
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
-                   "cpu_count": os.cpu_count(), "rows": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, {"rows": rows})
     return 0
 
 

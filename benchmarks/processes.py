@@ -77,9 +77,9 @@ def main():
                 row["run_over_1"] = row["mpq_run_s"] / rows[0]["mpq_run_s"]
             rows.append(row)
             print(json.dumps(row), flush=True)
-    import platform
+    from mpqjax import sharding
     out = {"rows": rows, "flags": flags, "cpu_count": os.cpu_count(),
-           "machine": platform.processor() or platform.machine(),
+           "machine": {"cpu": sharding.cpu_model(), "cpu_count": os.cpu_count()},
            "note": "all processes on this one machine's cores: overhead, not speed-up"}
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:

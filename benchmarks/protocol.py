@@ -34,7 +34,6 @@ devices); with ``--physics c``, ``c``: C MuJoCo through one host callback per pl
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -73,7 +72,8 @@ def main(argv=None):
         return 2
 
     import jax
-    from planner_step import c_floor_fn, interleaved, replay_floor_fn, split_variants
+    from planner_step import (c_floor_fn, interleaved, replay_floor_fn, split_variants,
+                               write_json)
     import jax.numpy as jnp
     from mpqjax import evaluate, mppi, train
 
@@ -190,13 +190,8 @@ def main(argv=None):
                 print(msg, flush=True)
     rss_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     print(f"peak RSS {rss_gib:.2f} GiB")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"env": args.env, "backend": jax.default_backend(),
-                   "cpu_count": os.cpu_count(),
-                   "devices": [str(d) for d in jax.devices()], "variants": list(variants),
-                   "peak_rss_gib": rss_gib, "rows": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, {"env": args.env, "backend": jax.default_backend(),
+                          "variants": list(variants), "peak_rss_gib": rss_gib, "rows": rows})
     return 0
 
 

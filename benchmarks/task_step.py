@@ -30,10 +30,8 @@ writes JSON (--out).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import time
 
 PAPER = {"cartpole": (60, 32), "peg": (100, 20), "peg-v0": (100, 20), "peg-mass": (100, 20),
          "pen": (100, 32)}
@@ -74,7 +72,7 @@ def main(argv=None):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
     from planner_step import (c_floor_fn, compile_all, interleaved, replay_floor_fn,
-                               split_variants)
+                               split_variants, write_json)
     _, mesh = split_variants(jax, args.devices)
     from jax.sharding import NamedSharding, PartitionSpec as P
     from mpqjax import sharding
@@ -160,12 +158,7 @@ def main(argv=None):
               + (f"; c {row['c_over_c_replay']:.2f}x its replayed physics"
                  if "c_over_c_replay" in row else "")
               + "; compile " + ", ".join(f"{k} {v:.1f} s" for k, v in secs.items()), flush=True)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"rows": rows, "backend": jax.default_backend(),
-                   "devices": [str(d) for d in jax.devices()], "repeats": args.repeats}, f,
-                  indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, {"rows": rows, "repeats": args.repeats})
 
 
 if __name__ == "__main__":

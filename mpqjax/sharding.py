@@ -42,6 +42,24 @@ AXIS = "particles"
 TRAJ = "trajectories"
 
 
+def cpu_model() -> str:
+    """The host CPU's model name as the OS reports it (e.g. "AMD EPYC 7B13"), so that every
+    timing and result can name its machine; "" where the OS does not say."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    try:  # macOS
+        import subprocess
+        return subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True,
+                              text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
 def available_cores() -> int:
     """CPU cores this process may run on."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

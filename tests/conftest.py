@@ -32,14 +32,14 @@ def cartpole():
     return envs.make("cartpole")
 
 
-# The heaviest test files first (about 300 s down to 60 s each on a 2-core Xeon @ 2.0 GHz, cold
-# cache, 2026-12-16). pytest-xdist's --dist loadfile hands files to the workers in collection
-# order; longest first, the two workers end close together instead of one waiting on a long
-# file handed out last. Files not named keep their order, after these.
-_HEAVY_FIRST = ("test_figures.py", "test_cli.py", "test_c_physics.py", "test_reliability.py",
+# The heaviest test files first (pytest's --durations output, which CI prints, shows which).
+# pytest-xdist's --dist loadfile hands files to the workers in collection order; longest first,
+# the two workers end close together instead of one waiting on a long file handed out last.
+# Files not named keep their order, after these.
+_HEAVY_FIRST = ("test_figures.py", "test_gpu_check.py", "test_cli.py", "test_c_physics.py", "test_reliability.py",
                 "test_train.py", "test_cluster.py", "test_integrity.py", "test_pen.py",
                 "test_sharding.py", "test_panels.py", "test_peg.py", "test_ppo.py",
-                "test_failures.py")
+                "test_failures.py", "test_docs.py")
 
 
 def pytest_collection_modifyitems(config, items):

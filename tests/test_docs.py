@@ -114,3 +114,24 @@ def test_cli_page_lists_every_flag(site):
                 continue
             for flag in action.option_strings:
                 assert f"<code>{flag}</code>" in html, (script, flag)
+
+
+def test_rendered_tables_are_the_results_files():
+    """Every table between render markers is what docs/render.py makes from its results folder
+    (digests checked), so a number in the docs cannot drift from the run that made it."""
+    sys.path.insert(0, os.path.join(ROOT, "docs"))
+    import render
+    blocks = [m for page in render.pages()
+              for m in render.BLOCK.finditer(open(page, encoding="utf-8").read())]
+    assert len(blocks) >= 15  # the REPRODUCTION tables, the pen and default-run tables
+    for page in render.pages():
+        text = open(page, encoding="utf-8").read()
+        assert render.rendered(text) == text, f"{page}: run python docs/render.py"
+
+
+def test_a_changed_number_is_caught(tmp_path):
+    sys.path.insert(0, os.path.join(ROOT, "docs"))
+    import render
+    page = open(os.path.join(ROOT, "docs", "tasks.md"), encoding="utf-8").read()
+    edited = page.replace("677.95", "678.95", 1)
+    assert edited != page and render.rendered(edited) == page

@@ -120,18 +120,6 @@ def write(panel, spec, plan, finished, out):
 
 
 # ------------------------------------------------------------------------- drawing
-def _curves(rows, method, key="reward"):
-    import numpy as np
-    per_seed = {}
-    steps = {}
-    for r in rows:
-        if r["method"] == method:
-            v = r.get(key)
-            per_seed.setdefault(r["seed"], []).append(float("nan") if v is None else v)
-            steps[r["env_step"]] = True
-    return np.array(sorted(steps)), np.array(list(per_seed.values()), np.float64)
-
-
 def draw(panel, results, plan, finished, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -152,7 +140,7 @@ def _title(panel, results):
                  + " (figures.py --merge puts the parts together)")
     if results.get("parts"):
         text += f"; put together from {len(results['parts'])} parts"
-    return (f"{panel.paper} ({panel.name}), {results.get('env', panel.env)}: {results['seeds']} seeds, mean ± s.e., "
+    return (f"{panel.paper} ({panel.name}), {results.get('env', panel.env)}: {results['seeds']} seed{'s' if results['seeds'] != 1 else ''}, mean ± s.e., "
             f"{results.get('physics', 'mjx')} physics\n"
             + "\n".join(textwrap.wrap(text, 110)))
 
@@ -164,7 +152,17 @@ def _draw_curves(panel, results, plan, finished, plt):
                              squeeze=False)
     n_curves = sum(1 for p, _ in plan for _ in p.grid if "mpq" in p.methods)
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(n_curves, 1)))
-    multi = len([p for p, _ in plan if p.name != "ppo"]) > 1  # label curves by their H
+    programs = [(p, a) for p, a in plan if p.name != "ppo"]
+    # several programs: label each curve and baseline by its H, or, where the programs share one
+    # H (the peg screening's task variants, whose curves are named after them), each baseline by
+    # its program
+    same_h = len({a.horizon for _, a in programs}) == 1
+    by_h = len(programs) > 1 and not same_h
+    tag = lambda program, args: f"H={args.horizon}, " if by_h else ""  # noqa: E731
+
+    def base_label(program, args, label):  # a baseline's: its program's name, or its H
+        by_name = same_h and len(programs) > 1
+        return f"{program.name}, {label}" if by_name else f"{label}, H={args.horizon}"
     # the colour of each MPQ(λ) curve, so that a biased-MPPI line per b can wear its curve's
     bias_color, i = {}, 0
     for program, _ in plan:
@@ -181,8 +179,8 @@ def _draw_curves(panel, results, plan, finished, plt):
             for m, r in res["methods"].items():
                 if not m.startswith("mpq"):
                     continue
-                x, y = _curves(rows, m, key)
-                label = (f"H={args.horizon}, " if multi else "") + r["label"].replace("MPQ(λ), ", "MPQ(λ) ")
+                x, y = report.seed_curves(rows, m, key)
+                label = tag(program, args) + r["label"].replace("MPQ(λ), ", "MPQ(λ) ")
                 if "diverged" in r:
                     label += f" (diverged at {r['diverged']['step']:,})"
                 report.band(ax, x, y, colors[i], label)
@@ -193,11 +191,11 @@ def _draw_curves(panel, results, plan, finished, plt):
                 for m, r in res["methods"].items():
                     base = m.split(":")[0]
                     if base == "mppi-true":
-                        report.dashed(ax, dict(r, label=f"MPPI true, H={args.horizon}"),
+                        report.dashed(ax, dict(r, label=base_label(program, args, "MPPI true")),
                                       "tab:green", "final", prefix)
                     elif base == "mppi-biased":
-                        report.dashed(ax, dict(r, label=r["label"].replace(
-                            "MPPI (biased model)", "MPPI biased") + f", H={args.horizon}"),
+                        report.dashed(ax, dict(r, label=base_label(program, args, r["label"].replace(
+                            "MPPI (biased model)", "MPPI biased"))),
                             "tab:red" if ":" not in m else bias_color.get(r["planner_bias"], "tab:red"),
                             "final", prefix)
                     elif base == "ppo":

@@ -107,8 +107,9 @@ def versions():
 
 
 def machine(jax):
-    from mpqjax import small_linalg
+    from mpqjax import sharding, small_linalg
     return {"platform": platform.platform(), "processor": platform.processor(),
+            "cpu": sharding.cpu_model(),
             "cpu_count": os.cpu_count(), "jax_backend": jax.default_backend(),
             "devices": [str(d) for d in jax.devices()],
             # MJX steps with small linear algebra as elementwise arithmetic (float rounding)
@@ -143,14 +144,17 @@ def write_results(out, results, rows, plot_fn=None):
     store.seal(out, names)
 
 
-def _seed_curves(rows, method, key="reward"):
+def seed_curves(rows, method, key="reward"):
+    """(env steps [V], values [S, V]) of one method's validations in curves.csv rows; NaN where a
+    value is empty."""
     import numpy as np
-    per_seed = {}
+    per_seed, steps = {}, {}
     for r in rows:
         if r["method"] == method:
             v = r.get(key)
             per_seed.setdefault(r["seed"], []).append(float("nan") if v is None else v)
-    return np.array(list(per_seed.values()), np.float64)  # [S, V]
+            steps[r["env_step"]] = True
+    return np.array(sorted(steps)), np.array(list(per_seed.values()), np.float64)
 
 
 def band(ax, x, y, color, label, **kw):
@@ -187,7 +191,7 @@ def _paper_panel(ax, results, rows, args, key, prefix, ylabel):
         g = methods[m].get("grid", {})
         label = (f"MPQ(λ), λ {g.get('lambda_0', args.lambda_0):g}→{g.get('lambda_final', args.lambda_final):g}"
                  if m == "mpq" else methods[m]["label"])
-        band(ax, np.array(methods[m]["curve_steps"]), _seed_curves(rows, m, key),
+        band(ax, np.array(methods[m]["curve_steps"]), seed_curves(rows, m, key)[1],
              "tab:blue" if m == "mpq" else f"C{i}", label)
     for m, r in methods.items():
         base = m.split(":")[0]
@@ -235,10 +239,10 @@ def plot(results, rows, path, args):
     if has_ppo:
         ax2 = axes[0, n_panels - 1]
         band(ax2, np.maximum(np.array(methods["ppo"]["curve_steps"]), 1),
-             _seed_curves(rows, "ppo"), "tab:purple", methods["ppo"]["label"])
+             seed_curves(rows, "ppo")[1], "tab:purple", methods["ppo"]["label"])
         for m in (k for k in methods if k.startswith("mpq")):
             band(ax2, np.maximum(np.array(methods[m]["curve_steps"]), 1),
-                 _seed_curves(rows, m), "tab:blue", methods[m]["label"])
+                 seed_curves(rows, m)[1], "tab:blue", methods[m]["label"])
         for m in ("mppi-true", "mppi-biased"):
             if m in methods:
                 ax2.axhline(methods[m]["final_mean"], color=DASHED[m][0], ls="--", lw=1.4,

@@ -1,0 +1,114 @@
+#!/usr/bin/env python
+"""Renders the measured tables of the README, REPRODUCTION.md and docs/ from the committed
+results files, so that a number in the docs cannot drift from the run that made it.
+
+A rendered table sits between two markers that name its source:
+
+    <!-- render: table results/decay-h32-s1.0 -->            figures.py --table DIR
+    <!-- render: table results/decay-h32-s1.0 --every 8000 -->  ... its curves every 8k steps
+    <!-- render: hk results/horizon-particles-s0.04 -->       Fig. 2g's grid
+    <!-- render: run results/pen-k32-h16-24k -->              a run.py folder's methods
+    ...the table...
+    <!-- /render -->
+
+    python docs/render.py            # rewrites every marked table from its results
+    python docs/render.py --check    # exit 1 and name each table that differs (the suite runs it)
+
+Each source is read through ``figure_report.load_run``, which checks its SHA256SUMS first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import re
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+from harness import figure_report, report  # noqa: E402  (light: no JAX)
+
+BLOCK = re.compile(r"(<!-- render: (\w+) (\S+)((?: --\w+ \S+)*) -->\n)(.*?)(<!-- /render -->)",
+                   re.S)
+
+
+def pages() -> list[str]:
+    """The Markdown files that may hold rendered tables (docs/ symlinks are their targets')."""
+    found = [os.path.join(ROOT, "README.md"), os.path.join(ROOT, "REPRODUCTION.md")]
+    found += [p for p in sorted(glob.glob(os.path.join(ROOT, "docs", "*.md")))
+              if not os.path.islink(p)]
+    return found
+
+
+def render(kind: str, source: str, options: str) -> str:
+    """The Markdown of one marked table."""
+    results, rows = figure_report.load_run(os.path.join(ROOT, source))
+    opts = dict(re.findall(r"--(\w+) (\S+)", options))
+    if kind == "table":
+        text = figure_report.markdown(results)
+        if "every" in opts:
+            text = figure_report.validation_markdown(results, rows, int(opts["every"]))
+        return text
+    if kind == "hk":
+        return figure_report.hk_markdown(results)
+    if kind == "run":
+        return run_markdown(results)
+    raise ValueError(f"unknown render kind {kind!r} (table, hk, run)")
+
+
+def run_markdown(results) -> str:
+    """run.py's summary (the table it prints at the end) as Markdown: mean ± s.e. over seeds."""
+    methods = results["methods"].values()
+    cols = [("final reward", "final"), ("best reward", "best")]
+    if any("asymptotic_mean" in r for r in methods):
+        cols.append(("asymptotic reward", "asymptotic"))
+    if any("success_final_mean" in r for r in methods):
+        cols.append(("final success", "success_final"))
+    reached = results.get("sample_efficiency", {})
+    if reached:
+        cols.append(("env steps to within 10% of MPPI-true", "reached"))
+    lines = ["| method | " + " | ".join(c for c, _ in cols) + " |",
+             "| --- |" + " --- |" * len(cols)]
+    for method, r in results["methods"].items():
+        cells = []
+        for _, key in cols:
+            if key == "reached":
+                cells.append(str(reached.get(method, "")))
+                continue
+            learned = key != "best" or r.get("label", "").startswith(("MPQ", "PPO"))
+            cells.append(" ".join(report.fmt(r[key + "_mean"], r[key + "_se"]).split())
+                         if learned and key + "_mean" in r else "")
+        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def rendered(text: str) -> str:
+    def one(m):
+        body = render(m.group(2), m.group(3), m.group(4))
+        return m.group(1) + body.rstrip("\n") + "\n" + m.group(6)
+    return BLOCK.sub(one, text)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--check", action="store_true",
+                   help="change nothing; exit 1 naming every page whose tables differ")
+    args = p.parse_args(argv)
+    stale = []
+    for page in pages():
+        text = open(page, encoding="utf-8").read()
+        new = rendered(text)
+        if new != text:
+            stale.append(os.path.relpath(page, ROOT))
+            if not args.check:
+                with open(page, "w", encoding="utf-8") as f:
+                    f.write(new)
+    if stale:
+        print(("differ from their results: " if args.check else "rewrote: ") + ", ".join(stale))
+    return 1 if (stale and args.check) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
