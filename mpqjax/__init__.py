@@ -4,6 +4,7 @@ Modules (one concept each):
   blend       the blended Q-estimate ``blended_q`` (eqs. 8-10)
   mppi        the MPPI planner over any JAX dynamics
   q_network   the Q-network (flax) and its Adam update (optax)
+  q_ensemble  E Q-heads as one vmapped module, bootstrap-trained: Q's uncertainty
   buffer      the FIFO replay buffer (a pytree)
   schedule    lambda schedules
   train       the learning loop (``make_train``)
@@ -32,8 +33,8 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "envs"))
 import importlib as _importlib
 
 __version__ = "0.1.0"
-__all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_network", "schedule",
-           "sharding", "train"]
+__all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_ensemble", "q_network",
+           "schedule", "sharding", "train"]
 
 
 def __getattr__(name):

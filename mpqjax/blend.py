@@ -18,6 +18,14 @@ The leading ``lam`` is absent from eq. 10 as printed; eqs. 8 and 9 imply it (che
 (1-lam) q_0 + lam (c_0 + gamma q_1) = q_0 + lam A_0), and the authors' code has it.
 Limits: lam = 0 gives q_0 (greedy in Qhat); lam = 1 gives MPC with a terminal value,
 sum_{i<T} gamma^i c_i + gamma^T q_T.
+
+**A lambda per step** (a state-adaptive blend): with lam_i at horizon step i, eq. 8 becomes
+Q^lam_i = (1 - lam_i) q_i + lam_i (c_i + gamma Q^lam_{i+1}), and the same telescoping gives
+
+    Q^lam_0 = q_0 + sum_{i=0}^{T-1} (prod_{j<=i} lam_j) gamma^i A_i,
+
+which is the form above when every lam_i = lam (``blended_q`` takes either; a scalar keeps the
+scalar form's arithmetic).
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ def blended_q(cost_t: chex.Array, q_t: chex.Array, discount: chex.Numeric,
       cost_t: [T] costs c_0..c_{T-1} along the trajectory.
       q_t: [T+1] learned values q_0..q_T at (s_i, a_i).
       discount: scalar gamma in [0, 1] (may be traced).
-      lambda_: scalar lambda in [0, 1] (may be traced, so a sweep is one compile).
+      lambda_: scalar lambda in [0, 1], or [T] lambda_0..lambda_{T-1}, one per horizon step
+        (module docstring); traced, so a sweep is one compile.
 
     Returns:
       Scalar Q^lambda(s_0, a_0). Batch over trajectories with ``jax.vmap``.
@@ -48,6 +57,11 @@ def blended_q(cost_t: chex.Array, q_t: chex.Array, discount: chex.Numeric,
     discount = jnp.asarray(discount, dtype)
     lambda_ = jnp.asarray(lambda_, dtype)
     disadvantage = cost_t + discount * q_t[1:] - q_t[:-1]
+    if lambda_.ndim == 1:  # one lambda per step: weights prod_{j<=i} lam_j gamma^i
+        chex.assert_equal(lambda_.shape[0], cost_t.shape[0])
+        weights = jnp.cumprod(jnp.concatenate([lambda_[:1], discount * lambda_[1:]]))
+        return q_t[0] + jnp.dot(weights, disadvantage)
+    chex.assert_rank(lambda_, 0)
     # (gamma lam)^i by cumulative product: stays exact at gamma lam = 0, where 0^0 must be 1.
     horizon = cost_t.shape[0]
     weights = jnp.cumprod(jnp.concatenate(

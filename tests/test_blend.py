@@ -77,3 +77,50 @@ def test_vmaps_over_lambda_and_trajectories():
 def test_shape_errors():
     with pytest.raises(AssertionError):
         blended_q(jnp.zeros(4), jnp.zeros(4), 0.99, 0.5)
+
+
+def eq8_recursion_per_step(c, q, gamma, lams):
+    """Eq. 8 with a lambda per horizon step: Q_i = (1 - lam_i) q_i + lam_i (c_i + gamma Q_{i+1})."""
+    out = q[-1]
+    for i in reversed(range(len(c))):
+        out = (1 - lams[i]) * q[i] + lams[i] * (c[i] + gamma * out)
+    return out
+
+
+def eq9_brute_force_per_step(c, q, gamma, lams):
+    """The per-step unrolling: Q_k weighted by (1 - lam_k) prod_{j<k} lam_j, Q_T by prod lam."""
+    T = len(c)
+    Qk = [sum(gamma ** i * c[i] for i in range(k)) + gamma ** k * q[k] for k in range(T + 1)]
+    return (sum((1 - lams[k]) * np.prod(lams[:k]) * Qk[k] for k in range(T))
+            + np.prod(lams) * Qk[T])
+
+
+@pytest.mark.parametrize("T", [1, 3, 16])
+def test_per_step_lambda_matches_its_recursion(T):
+    rng = np.random.default_rng(7 + T)
+    c, q = rng.uniform(0, 10, T), rng.normal(50, 20, T + 1)
+    lams = rng.uniform(0.0, 1.0, T)
+    want = eq8_recursion_per_step(c, q, 0.97, lams)
+    np.testing.assert_allclose(eq9_brute_force_per_step(c, q, 0.97, lams), want, rtol=1e-10)
+    got = blended(jnp.asarray(c, jnp.float32), jnp.asarray(q, jnp.float32), 0.97,
+                  jnp.asarray(lams, jnp.float32))
+    np.testing.assert_allclose(float(got), want, rtol=2e-5, atol=1e-3)
+
+
+def test_constant_per_step_lambda_is_the_scalar_blend():
+    rng = np.random.default_rng(3)
+    c = jnp.asarray(rng.uniform(0, 10, 20), jnp.float32)
+    q = jnp.asarray(rng.normal(50, 20, 21), jnp.float32)
+    for lam in (0.0, 0.6, 1.0):
+        one = float(blended(c, q, 0.99, lam))
+        per_step = float(blended(c, q, 0.99, jnp.full((20,), lam, jnp.float32)))
+        assert per_step == pytest.approx(one, rel=1e-6, abs=1e-4)
+    # zero from step i on: the plan trusts the model up to i, then Q alone
+    lams = jnp.array([1.0, 1.0, 0.0] + [0.5] * 17, jnp.float32)
+    want = float(c[0] + 0.99 * c[1] + 0.99 ** 2 * q[2])
+    assert float(blended(c, q, 0.99, lams)) == pytest.approx(want, rel=1e-5)
+
+
+def test_per_step_lambda_must_match_the_horizon():
+    with pytest.raises(AssertionError):
+        blended_q(jnp.zeros(4), jnp.zeros(5), 0.9, jnp.zeros(3))
