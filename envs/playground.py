@@ -47,6 +47,26 @@ def env_names() -> list[str]:
     return sorted(registry.ALL_ENVS)
 
 
+def _reacher_on_this_mujoco() -> None:
+    """Playground 0.2.0 builds its reachers with ``MjSpec.find_body`` unless
+    ``mujoco.__version__ >= "3.3.0"``, a comparison of strings, false for "3.17.0"; MuJoCo 3.17
+    has only ``MjSpec.body``. Its model builder is swapped, in Playground's reacher module only,
+    for the same three steps with ``body`` (the target's size set on its first geom, then
+    compile), where this MuJoCo lacks ``find_body``."""
+    import mujoco
+    from mujoco_playground._src.dm_control_suite import reacher
+    if hasattr(mujoco.MjSpec, "find_body") or getattr(reacher, "_mpqjax_fixed", False):
+        return
+
+    def make_model(xml_path, target_size, assets):
+        spec = mujoco.MjSpec.from_string(xml_path.read_text(), assets)
+        spec.body("target").first_geom().size[0] = target_size
+        return spec.compile()
+
+    reacher._make_model = make_model
+    reacher._mpqjax_fixed = True
+
+
 @contextlib.contextmanager
 def on_model(pg_env: Any, model: Any):
     """Within the block, ``pg_env`` (a Playground ``MjxEnv``) steps and resets on ``model``."""
@@ -82,6 +102,8 @@ class PlaygroundTask(Env):
         from mujoco_playground import registry
         if env_name not in registry.ALL_ENVS:
             raise KeyError(f"unknown Playground env {env_name!r}")
+        if env_name.startswith("Reacher"):
+            _reacher_on_this_mujoco()
         overrides = dict({"impl": "jax"}, **(config_overrides or {}))
         self._pg = registry.load(env_name, config_overrides=overrides)
         # on this process's device (Playground, like MJX, puts it on jax.devices()[0])

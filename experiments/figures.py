@@ -193,13 +193,12 @@ def read_spec(out: str, flag: str = "--resume") -> dict:
 
 def program_args(panel, program, spec, devices, no_progress):
     """run.py's namespace for one program of the panel, scaled and fully checked."""
-    import mpqjax.envs as envs
     # figures from before --physics ran on MJX
     settings = dict(program.settings, **({"env": spec["env"]} if spec.get("env") else {}))
     args = cli.settings_namespace(**settings, methods=list(program.methods),
                                   seeds=spec["seeds"], devices=devices, no_progress=no_progress,
                                   physics=spec.get("physics", "mjx"))  # None: the task's
-    env = envs.make(args.env)
+    env = cli.make_env(args.env)
     sets = spec.get("set", {})
     for k, v in sets.items():
         setattr(args, k, v)

@@ -50,8 +50,7 @@ def main(argv=None) -> int:
             session = runner.open_run(saved, progress.grid_of(prog), args.resume,
                                       resume_step=step, prog=prog)
         else:
-            import mpqjax.envs as envs
-            env = envs.make(args.env)
+            env = cli.make_env(args.env)
             cli.resolve(args, env)
             out = args.out or store.default_out(args.env)
             store.check_out(out)

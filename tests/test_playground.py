@@ -155,3 +155,33 @@ def test_the_playground_ppo_preset_is_playgrounds_tuned_cartpole_config(task):
     assert abs(task.defaults.ppo_steps - theirs.num_timesteps) <= ours.samples_per_iteration
     assert task.defaults.ppo_eval_every % ours.samples_per_iteration == 0
     assert task.defaults.ppo_steps % task.defaults.ppo_eval_every == 0
+
+
+@needs_extra
+def test_both_reachers_build_with_the_pinned_mujoco():
+    """Playground 0.2.0's reacher calls MjSpec.find_body on MuJoCo 3.17 (a version-string
+    comparison); ours builds both with the target sizes Playground means."""
+    import mpqjax.envs as envs
+    from mujoco_playground._src.dm_control_suite import reacher
+    for name, size in (("ReacherEasy", reacher.BIG_TARGET), ("ReacherHard", reacher.SMALL_TARGET)):
+        task = envs.make("playground:" + name)
+        m = task.mj_model
+        target = m.body("target").id
+        geom = [g for g in range(m.ngeom) if m.geom_bodyid[g] == target][0]
+        assert m.geom_size[geom, 0] == pytest.approx(size)
+        assert (task.obs_dim, task.action_dim) == (6, 2)
+
+
+def test_an_env_that_fails_to_build_is_one_line_exit_2(tmp_path, monkeypatch):
+    """Any error while a task's model builds becomes one line naming the env and the cause."""
+    import mpqjax.envs as envs
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from harness import cli
+
+    def broken(physics):
+        raise AttributeError("'MjSpec' object has no attribute 'find_body'")
+    monkeypatch.setitem(envs._REGISTRY, "broken", broken)
+    with pytest.raises(cli.UsageError) as e:
+        cli.make_env("broken")
+    assert str(e.value) == ("env 'broken' could not be built: AttributeError: 'MjSpec' object "
+                            "has no attribute 'find_body'")

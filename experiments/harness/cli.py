@@ -205,6 +205,19 @@ def check_env_and_methods(args) -> None:
     args.methods = list(dict.fromkeys(methods))
 
 
+def make_env(name: str, physics: str = "mjx"):
+    """``mpqjax.envs.make``, with a task that cannot be built (an optional package's env whose
+    model fails to load, say) answered as one line instead of a traceback."""
+    import mpqjax.envs as envs
+    try:
+        return envs.make(name, physics=physics)
+    except (KeyError, ImportError) as e:
+        raise UsageError(str(e).strip("'\"")) from None
+    except Exception as e:  # a model that does not build with this stack
+        cause = " ".join(str(e).split()) or type(e).__name__
+        raise UsageError(f"env {name!r} could not be built: {type(e).__name__}: {cause}") from None
+
+
 def settings_namespace(**settings) -> argparse.Namespace:
     """run.py's namespace with its defaults and the given settings (keys as dest names)."""
     p = build_parser()

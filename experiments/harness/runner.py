@@ -30,7 +30,6 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-import mpqjax.envs as envs
 from harness import cli, cluster, report, store
 from harness.errors import UsageError
 from harness.progress import (LABELS, baseline_label, baseline_specs, mpq_key,
@@ -494,7 +493,7 @@ def devices_line() -> str:
 def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py",
              show_bars=True, on_units=None, resume_root=None) -> Session:
     """A Session for a checked run: new (``prog`` None: creates ``out``) or resumed."""
-    env = envs.make(args.env, physics=args.physics)
+    env = cli.make_env(args.env, physics=args.physics)
     mesh = planner_mesh(args)  # before creating out: a bad --devices writes nothing
     traj_mesh = trajectory_mesh(args, mesh)
     rows = 1 if traj_mesh is None else int(traj_mesh.shape["trajectories"])
