@@ -5,7 +5,7 @@
 # budget. It installs nothing: run it in an environment made with `pip install ".[cuda12,test]"`.
 #
 #   bash experiments/gpu_check.sh               # writes runs/gpu-check-<time>/
-#   bash experiments/gpu_check.sh --dry-run     # every step shrunk to seconds (on any machine)
+#   bash experiments/gpu_check.sh --dry-run     # every step shrunk (any machine; peg on C physics)
 #
 # Each step has its own time limit (the *_S variables below, in seconds), so a slow step cannot
 # eat the others' time; a run.py step stopped by its limit gets SIGTERM, which checkpoints it
@@ -32,16 +32,18 @@ summary="$out/summary.txt"
 if [[ "$dry" == "1" ]]; then
   DEVICES_S=60; TESTS_S=300; BENCH_S=300; MPQ_S=300; PPO_S=300
   tests=(tests/test_blend.py)
-  bench=(--seeds 1 --scan-steps 5 --repeats 1 --no-validation)
+  bench=(--seeds 1 --scan-steps 5 --repeats 1 --no-validation --particles 8 --horizon 4)
+  peg_physics=c  # compiling the peg arm's MJX program takes longer on a CPU than a dry run has
   mpq=(--steps 40 --eval-every 20 --eval-episodes 2 --episode-length 20 --seeds 1
        --particles 8 --horizon 4)
   ppo=(--ppo-steps 8000 --ppo-eval-every 4000 --eval-episodes 2 --episode-length 20 --seeds 1)
 else
-  # 30 + 120 + 2 x 60 + 300 + 60 s: about 10 minutes with the start-ups
-  DEVICES_S="${DEVICES_S:-30}"; TESTS_S="${TESTS_S:-120}"; BENCH_S="${BENCH_S:-60}"
-  MPQ_S="${MPQ_S:-300}"; PPO_S="${PPO_S:-60}"
+  # 30 + 100 + 2 x 90 + 240 + 60 s = 610 s: about 10 minutes
+  DEVICES_S="${DEVICES_S:-30}"; TESTS_S="${TESTS_S:-100}"; BENCH_S="${BENCH_S:-90}"
+  MPQ_S="${MPQ_S:-240}"; PPO_S="${PPO_S:-60}"
   tests=(-m "not slow" tests)
   bench=(--seeds 3 --scan-steps 50 --repeats 2)
+  peg_physics=mjx
   mpq=()                                   # the default protocol: 100k steps, 3 seeds
   ppo=(--ppo-steps 2000000 --ppo-eval-every 40000)
 fi
@@ -61,8 +63,8 @@ step devices "$DEVICES_S" python -c "import jax; print(jax.__version__, jax.defa
 step tests "$TESTS_S" python -m pytest -q -x "${tests[@]}"
 step protocol-cartpole "$BENCH_S" python benchmarks/protocol.py --env cartpole --physics mjx \
   "${bench[@]}" --out "$out/protocol-cartpole-mjx.json"
-step protocol-peg "$BENCH_S" python benchmarks/protocol.py --env peg --physics mjx \
-  "${bench[@]}" --out "$out/protocol-peg-mjx.json"
+step protocol-peg "$BENCH_S" python benchmarks/protocol.py --env peg --physics "$peg_physics" \
+  "${bench[@]}" --out "$out/protocol-peg-$peg_physics.json"
 step mpq-cartpole "$MPQ_S" python experiments/run.py --env cartpole \
   --methods mpq,mppi-true,mppi-biased "${mpq[@]}" --out "$out/cartpole" --no-progress
 step ppo-cartpole "$PPO_S" python experiments/run.py --env cartpole --methods ppo "${ppo[@]}" \

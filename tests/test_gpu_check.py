@@ -24,7 +24,7 @@ def test_dry_run_runs_every_step(tmp_path):
     bad = [row for row in rows if " exit 0 " not in row]
     assert not bad, [(row, (out / (row.split()[0] + ".log")).read_text()[-2000:]) for row in bad]
     assert "cpu" in (out / "devices.log").read_text()
-    for name in ("protocol-cartpole-mjx.json", "protocol-peg-mjx.json"):
+    for name in ("protocol-cartpole-mjx.json", "protocol-peg-c.json"):
         assert json.loads((out / name).read_text())["env"] in ("cartpole", "peg")
     mpq = json.loads((out / "cartpole" / "results.json").read_text())
     assert {"mpq", "mppi-true", "mppi-biased"} <= set(mpq["methods"])
