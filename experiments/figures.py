@@ -342,17 +342,21 @@ def _open(program, args, sub, out, bar, no_progress):
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Bad input anywhere, before the run or from a program's checkpoints: one line, exit 2."""
     try:
-        args = parse_args(argv)
-        cluster_cfg = (None if args.list or args.table or args.redraw or args.merge
-                       else cluster.check(args, bool(args.resume)))
-        if cluster_cfg is not None and args.name and not args.no_ppo \
-                and panels.PANELS[args.name].ppo:
-            raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
+        return _main(sys.argv[1:] if argv is None else list(argv))
     except cli.UsageError as e:
         print(f"figures.py: error: {e}", file=sys.stderr)
         return 2
+
+
+def _main(argv) -> int:
+    args = parse_args(argv)
+    cluster_cfg = (None if args.list or args.table or args.redraw or args.merge
+                   else cluster.check(args, bool(args.resume)))
+    if cluster_cfg is not None and args.name and not args.no_ppo \
+            and panels.PANELS[args.name].ppo:
+        raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
     if cluster_cfg is not None and not cluster.is_child():
         return cluster.supervise("figures.py", os.path.abspath(__file__), argv,
                                  args.out or args.resume)
@@ -366,8 +370,7 @@ def main(argv=None) -> int:
         try:  # load_run checks the SHA256SUMS (once) before reading
             results, rows = figure_report.load_run(args.table)
         except RuntimeError as e:
-            print(f"figures.py: error: --table {e}", file=sys.stderr)
-            return 2
+            raise cli.UsageError(f"--table {e}") from None
         print(figure_report.markdown(results), end="")
         if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
             print("\n" + figure_report.hk_markdown(results), end="")
@@ -375,56 +378,44 @@ def main(argv=None) -> int:
             print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
         return 0
     if args.merge:
-        try:
-            results, out = merge(args.merge, args.out)
-        except cli.UsageError as e:
-            print(f"figures.py: error: {e}", file=sys.stderr)
-            return 2
+        results, out = merge(args.merge, args.out)
         left = results.get("curves")
         print(f"merged {len(args.merge)} parts into {out}/ ({len(results['summary'])} curves"
               + (f"; still a part: {', '.join(left)}" if left else "; the whole panel") + ")")
         return 0
     if args.redraw:
-        try:
-            results = redraw(args.redraw)
-        except cli.UsageError as e:
-            print(f"figures.py: error: {e}", file=sys.stderr)
-            return 2
+        results = redraw(args.redraw)
         print(f"rewrote figure.png, results.json and curves.csv in {args.redraw}/ "
               f"({len(results['summary'])} curves)")
         return 0
     from harness import runner  # JAX, MuJoCo and the tasks: only once the input is checked
     runner.start_jax(args.devices, cluster_cfg)
-    try:
-        if args.resume:
-            out = args.resume
-            store.claim(out)  # before any checkpoint is read, or moved aside
-            spec = read_spec(out)
-            if store.sealed(out)[0]:
-                raise cli.UsageError(f"--resume {out}: that figure has finished (results.json exists)")
-            panel = panels.PANELS[spec["name"]]
-            check_processes(panel, spec)
-        else:
-            panel = panels.PANELS[args.name]
-            spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
-                    "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
-                    "physics": args.physics,  # None: each task's default
-                    "env": args.env}  # None: the panel's own task
-            if args.curves is not None:  # a part of the figure (--merge)
-                spec["curves"] = args.curves
-            check_processes(panel, spec)
-            for p in programs_of(panel, spec):  # every check before anything compiles
-                program_args(panel, p, spec, args.devices, args.no_progress)
-            out = args.out or store.default_out(f"fig-{panel.name}")
-            store.check_out(out)
-            cluster.barrier("figure-out-checked")
-            if cluster.is_main():
-                store.prepare_out(out)
-                store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
-            cluster.barrier("figure-out-made")
-    except cli.UsageError as e:
-        print(f"figures.py: error: {e}", file=sys.stderr)
-        return 2
+    if args.resume:
+        out = args.resume
+        store.claim(out)  # before any checkpoint is read, or moved aside
+        spec = read_spec(out)
+        if store.sealed(out)[0]:
+            raise cli.UsageError(f"--resume {out}: that figure has finished (results.json exists)")
+        panel = panels.PANELS[spec["name"]]
+        check_processes(panel, spec)
+    else:
+        panel = panels.PANELS[args.name]
+        spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
+                "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
+                "physics": args.physics,  # None: each task's default
+                "env": args.env}  # None: the panel's own task
+        if args.curves is not None:  # a part of the figure (--merge)
+            spec["curves"] = args.curves
+        check_processes(panel, spec)
+        for p in programs_of(panel, spec):  # every check before anything compiles
+            program_args(panel, p, spec, args.devices, args.no_progress)
+        out = args.out or store.default_out(f"fig-{panel.name}")
+        store.check_out(out)
+        cluster.barrier("figure-out-checked")
+        if cluster.is_main():
+            store.prepare_out(out)
+            store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
+        cluster.barrier("figure-out-made")
 
     t0 = time.perf_counter()
     try:
@@ -436,9 +427,8 @@ def main(argv=None) -> int:
     except runner.Stop as e:
         print(f"figures.py: {e}", file=sys.stderr)
         return e.code
-    except cli.UsageError as e:  # a program's checkpoints that cannot be resumed
-        print(f"figures.py: error: {e}", file=sys.stderr)
-        return 2
+    except cli.UsageError:  # a program's checkpoints that cannot be resumed: main's one line
+        raise
     except Exception as e:
         print(f"figures.py: {runner.failure_line(None, e)}; the finished programs and the "
               f"checkpoints are in {out}; resume with: python experiments/figures.py --resume {out}",
@@ -447,7 +437,6 @@ def main(argv=None) -> int:
     if cluster.is_main():
         figure_report.print_summary(results, out, time.perf_counter() - t0)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(cluster.leave(main()))

@@ -24,13 +24,17 @@ from harness import cli, cluster, progress, report, store  # noqa: E402  (light:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Bad input, before the run starts: one line, exit 2 (nothing written)."""
     try:
-        args = cli.parse_args(argv)
-        cluster_cfg = cluster.check(args, bool(args.resume))
+        return _main(sys.argv[1:] if argv is None else list(argv))
     except cli.UsageError as e:
         print(f"run.py: error: {e}", file=sys.stderr)
         return 2
+
+
+def _main(argv) -> int:
+    args = cli.parse_args(argv)
+    cluster_cfg = cluster.check(args, bool(args.resume))
     if cluster_cfg is not None and not cluster.is_child():
         return cluster.supervise("run.py", os.path.abspath(__file__), argv,
                                  args.out or args.resume)
@@ -38,27 +42,23 @@ def main(argv=None) -> int:
     # JAX, MuJoCo and the tasks only after the cheap checks, so bad input answers at once.
     from harness import runner
     runner.start_jax(args.devices, cluster_cfg)
-    session, created = None, None
-    try:
-        if args.resume:
-            store.claim(args.resume)  # before any checkpoint is read, or moved aside
-            saved, prog, step = store.load_resume(args.resume)
-            saved.no_progress = args.no_progress
-            # By default the run's own device count, so a resumed run repeats its rounding.
-            if args.devices is not None:
-                saved.devices = args.devices
-            session = runner.open_run(saved, progress.grid_of(prog), args.resume,
-                                      resume_step=step, prog=prog)
-        else:
-            env = cli.make_env(args.env)
-            cli.resolve(args, env)
-            out = args.out or store.default_out(args.env)
-            store.check_out(out)
-            created = not os.path.exists(out)
-            session = runner.open_run(args, progress.default_grid(args), out)
-    except cli.UsageError as e:
-        print(f"run.py: error: {e}", file=sys.stderr)
-        return 2
+    created = None
+    if args.resume:
+        store.claim(args.resume)  # before any checkpoint is read, or moved aside
+        saved, prog, step = store.load_resume(args.resume)
+        saved.no_progress = args.no_progress
+        # By default the run's own device count, so a resumed run repeats its rounding.
+        if args.devices is not None:
+            saved.devices = args.devices
+        session = runner.open_run(saved, progress.grid_of(prog), args.resume,
+                                  resume_step=step, prog=prog)
+    else:
+        env = cli.make_env(args.env)
+        cli.resolve(args, env)
+        out = args.out or store.default_out(args.env)
+        store.check_out(out)
+        created = not os.path.exists(out)
+        session = runner.open_run(args, progress.default_grid(args), out)
 
     runner.install_signal_handlers(session)
     if session.args.tensorboard and cluster.is_main():
