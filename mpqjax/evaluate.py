@@ -30,12 +30,14 @@ class EvalResult(NamedTuple):
     """reward: [E] episode reward (sum of -cost); cost: [E, L] per-step costs; success: [E] bool
     (see ``succeeded``; all False for a task without a success condition); ess: [E] the mean over
     the episode's steps of the planner's effective sample size 1 / sum_k w_k^2 (NaN for a
-    controller without sample weights, e.g. a PPO policy)."""
+    controller without sample weights, e.g. a PPO policy); states: with ``keep_states``, the
+    state after each action (s_1 .. s_L), leaves [E, L, ...], else None."""
 
     reward: jax.Array
     cost: jax.Array
     success: jax.Array
     ess: jax.Array
+    states: Any = None
 
 
 def longest_run(flags: jax.Array) -> jax.Array:
@@ -71,7 +73,8 @@ Controller = Callable[[chex.PRNGKey, Any, Any], tuple[jax.Array, Any]]
 
 
 def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, episode_length: int,
-                   controller: Controller, controller_state: Any) -> EvalResult:
+                   controller: Controller, controller_state: Any,
+                   keep_states: bool = False) -> EvalResult:
     """Closed-loop episodes of any controller in the true world: the one validation code path.
 
     Args:
@@ -83,6 +86,7 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
       controller: ``(key, c_state, s) -> (action [A], c_state)``, or ``(action, c_state, ess
         [])`` to report a planner's effective sample size.
       controller_state: its initial state (shared by every episode), e.g. the planner's warm start.
+      keep_states: also return every state of every episode (static; for rendering an episode).
     Returns:
       ``EvalResult`` with reward [E], cost [E, L], success [E] and ess [E]; success is judged on
       the states reached after each action (s_1 .. s_L).
@@ -96,20 +100,20 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
             action, c_state = out[:2]
             ess = out[2] if len(out) > 2 else jnp.float32(jnp.nan)
             s, cost = env.step(true_model, s, action)
-            return (s, c_state), (cost, env.in_success(true_model, s), ess)
+            return (s, c_state), (cost, env.in_success(true_model, s), ess,
+                                  s if keep_states else None)
 
-        _, (costs, flags, ess) = jax.lax.scan(body, (s0, controller_state),
-                                              jax.random.split(k, episode_length))
-        return costs, flags, ess
+        _, out = jax.lax.scan(body, (s0, controller_state), jax.random.split(k, episode_length))
+        return out
 
-    costs, flags, ess = jax.vmap(episode)(jax.random.split(key, num), starts)
+    costs, flags, ess, states = jax.vmap(episode)(jax.random.split(key, num), starts)
     return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs,
-                      success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1))
+                      success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1), states=states)
 
 
 def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
                  true_model: Any, planner_model: Any, starts: Any, episode_length: int,
-                 q_fn: Optional[Callable] = None) -> EvalResult:
+                 q_fn: Optional[Callable] = None, keep_states: bool = False) -> EvalResult:
     """Closed-loop MPPI / MPQ(lambda) episodes: plan on ``planner_model``, act on ``true_model``.
 
     ``params.lambda_`` is used as given (frozen during validation); ``q_fn`` None is plain MPPI.
@@ -122,4 +126,4 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
         return action, plan_state, info.ess
 
     return run_controller(key, env, true_model, starts, episode_length, planner,
-                          mppi.init(config))
+                          mppi.init(config), keep_states)

@@ -153,6 +153,29 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert np.all(np.isfinite(values)) and values[0] != values[1]
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
     assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout
+    # experiments/weights.py reads the kept Q back and splits the particles' scores
+    w = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "weights.py"), str(out),
+                        "--row", "1", "--out", str(tmp_path / "w.json")], capture_output=True,
+                       text=True, timeout=600, env=commands.env())
+    assert w.returncode == 0, w.stderr[-2000:]
+    wj = json.loads((tmp_path / "w.json").read_text())
+    assert wj["particles"] == 8 and wj["row"] == 1
+    for k in ("ess", "ess_model", "ess_q"):
+        assert 1.0 <= wj[k] <= 8.0 + 1e-4
+    assert wj["model_std"] > 0 and wj["q_std"] > 0
+    # experiments/render.py draws a validation episode of MPQ(λ) beside biased MPPI from it
+    gif = tmp_path / "episode.gif"
+    g = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "render.py"), str(out),
+                        "--out", str(gif), "--width", "64", "--height", "48", "--start", "1"],
+                       capture_output=True, text=True, timeout=600, env=commands.env())
+    if g.returncode == 2:  # a machine without a headless OpenGL library: one line, what to get
+        assert len(g.stderr.strip().splitlines()) == 1 and "apt-get install" in g.stderr
+    else:
+        assert g.returncode == 0, g.stderr[-2000:]
+        from PIL import Image
+        im = Image.open(gif)
+        assert im.n_frames == 10 and im.size[0] == 128  # 10 steps, two panels side by side
+        assert "MPQ(λ)" in g.stdout and "MPPI, biased model" in g.stdout
     before = (out / "results.json").read_text()
     again = run(*TINY, "--out", str(out))
     assert again.returncode == 2 and "refusing to overwrite" in again.stderr

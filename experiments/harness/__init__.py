@@ -1,7 +1,7 @@
 """The experiment machinery shared by ``experiments/run.py`` and ``experiments/figures.py``.
 
 One module per concern, each importing only modules above it (none of them loads JAX but
-``runner``, which the scripts import once their input is checked):
+``runner`` and ``saved``, which the scripts import once their input is checked):
 
 - ``errors``: ``UsageError``, bad input (one line, exit code 2);
 - ``cluster``: a run as several cooperating processes, and their supervisor;
@@ -11,7 +11,8 @@ One module per concern, each importing only modules above it (none of them loads
 - ``report``: results.json, curves.csv, plots and the printed table;
 - ``panels``: the paper's figures as programs of runs;
 - ``figure_report``, ``parts``: a figure's files, and the merge of its parts;
-- ``runner``: running the methods (MPPI baselines, MPQ(λ) over seeds or a traced grid, PPO).
+- ``runner``: running the methods (MPPI baselines, MPQ(λ) over seeds or a traced grid, PPO);
+- ``saved``: a finished run's planner and learned Q read back, for diagnostics and rendering.
 
 A *run* is one static setting (task, horizon, particles, sizes) and a *grid* of traced values
 (λ0, λF, b), each run for every seed: all (grid x seeds) trajectories are one vmapped program.

@@ -1,0 +1,86 @@
+#!/usr/bin/env python
+"""Where MPPI's weights come from: the model's costs or the learned Q.
+
+For a finished run folder (a run.py folder, or a program folder of a figure) that keeps its learned
+Q (``q_final.msgpack``), this samples the K particles of a first planning step (the run's own
+MPPI settings, zero warm start) at each of the run's validation starts, rolls them out on the
+planner's (biased) model, and splits every particle's blended score (eq. 10, at the run's final
+λ) into its model part and its Q part:
+
+    S_k = sum_i lam (gamma lam)^i c_i   +   [q_0 + lam sum_i (gamma lam)^i (gamma q_{i+1} - q_i)]
+          model part M_k                    Q part Q_k
+
+and reports, averaged over the starts, the spread of each part over the particles (std over k)
+against the temperature β, and the weights' effective sample size 1 / sum w^2 from S, from M
+alone and from Q alone. A Q part whose spread is many times β and the model part's decides the
+weights by itself (ESS near 1).
+
+    python experiments/weights.py results/peg-screen-s0.16-authors-normobs/authors-normobs
+
+Writes weights.json into the folder given with --out (default: prints only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from harness import cli  # noqa: E402  (light)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="weights.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("run", help="a finished run folder with results.json and q_final.msgpack")
+    p.add_argument("--row", type=int, default=0, help="which trajectory of q_final.msgpack "
+                   "(grid point x seed, in its order) [default: 0]")
+    p.add_argument("--out", default=None, help="write the numbers to this JSON file")
+    args = p.parse_args(argv)
+    try:
+        from harness import saved
+        run = saved.load(args.run, args.row)
+    except cli.UsageError as e:
+        print(f"weights.py: error: {e}", file=sys.stderr)
+        return 2
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mpqjax import mppi
+
+    cfg, env = run.config, run.env
+    _, mp = run.mppi(run.lambda_final)
+    lam, gamma, beta = run.lambda_final, cfg["discount"], cfg["temperature"]
+    K, H, A = cfg["particles"], cfg["horizon"], env.action_dim
+
+    def one_start(key, s):
+        eps = jax.random.normal(key, (K, H, A)) * jnp.sqrt(mp.variance)
+        actions = jnp.clip(mppi.filter_noise(eps, mp.filter_coeffs), mp.action_low,
+                           mp.action_high)
+        costs, q = jax.vmap(lambda a: mppi.rollout(run.biased_model, s, a,
+                                                   mppi.planner_dynamics(env), run.q_fn))(actions)
+        w_i = lam * (gamma * lam) ** jnp.arange(H)
+        model_part = costs @ w_i                                      # [K]
+        q_part = q[:, 0] + (gamma * q[:, 1:] - q[:, :-1]) @ w_i       # [K]
+        ess = lambda s_: 1.0 / jnp.sum(mppi.weights(s_, beta) ** 2)  # noqa: E731
+        return dict(model_std=jnp.std(model_part), q_std=jnp.std(q_part),
+                    ess=ess(model_part + q_part), ess_model=ess(model_part), ess_q=ess(q_part),
+                    q_mean=jnp.mean(q[:, 0]), model_mean=jnp.mean(model_part))
+
+    keys = jax.random.split(jax.random.PRNGKey(0), cfg["eval_episodes"])
+    out = jax.jit(jax.vmap(one_start))(keys, run.starts)
+    summary = {k: float(np.mean(v)) for k, v in out.items()}
+    summary.update(run=args.run, row=args.row, lambda_=lam, temperature=beta,
+                   starts=cfg["eval_episodes"], particles=K, horizon=H)
+    print(json.dumps(summary, indent=1))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(summary, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
