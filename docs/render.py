@@ -8,6 +8,7 @@ A rendered table sits between two markers that name its source:
     <!-- render: table results/decay-h32-s1.0 --every 8000 -->  ... its curves every 8k steps
     <!-- render: hk results/horizon-particles-s0.04 -->       Fig. 2g's grid
     <!-- render: run results/pen-k32-h16-24k -->              a run.py folder's methods
+    <!-- render: weights results/peg-screen-s0.16-weights -->   experiments/weights.py's files
     ...the table...
     <!-- /render -->
 
@@ -44,6 +45,8 @@ def pages() -> list[str]:
 
 def render(kind: str, source: str, options: str) -> str:
     """The Markdown of one marked table."""
+    if kind == "weights":
+        return weights_markdown(os.path.join(ROOT, source))
     results, rows = figure_report.load_run(os.path.join(ROOT, source))
     opts = dict(re.findall(r"--(\w+) (\S+)", options))
     if kind == "table":
@@ -55,7 +58,21 @@ def render(kind: str, source: str, options: str) -> str:
         return figure_report.hk_markdown(results)
     if kind == "run":
         return run_markdown(results)
-    raise ValueError(f"unknown render kind {kind!r} (table, hk, run)")
+    raise ValueError(f"unknown render kind {kind!r} (table, hk, run, weights)")
+
+
+def weights_markdown(folder: str) -> str:
+    """experiments/weights.py's JSON files in ``folder`` (one per run) as one table."""
+    import json
+    lines = ["| run | β | model part: spread over particles | Q part: spread | ESS of the "
+             "score | ESS, model part alone | ESS, Q part alone |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for path in sorted(glob.glob(os.path.join(folder, "*.json"))):
+        w = json.load(open(path))
+        lines.append(f"| {os.path.splitext(os.path.basename(path))[0]} | {w['temperature']:g} | "
+                     f"{w['model_std']:.2f} | {w['q_std']:.2f} | {w['ess']:.2f} | "
+                     f"{w['ess_model']:.2f} | {w['ess_q']:.2f} |")
+    return "\n".join(lines) + "\n"
 
 
 def run_markdown(results) -> str:

@@ -52,10 +52,17 @@ def episodes(run, start: int):
     return out
 
 
-def frames(mj_model, qpos, mocap, width: int, height: int):
+def frames(mj_model, qpos, mocap, width: int, height: int, zoom: float = 1.0):
     """[L, height, width, 3] uint8: the states drawn by MuJoCo's renderer."""
     import mujoco
     import numpy as np
+    # the tasks' files define no lights for pictures: a brighter headlight; the default free
+    # camera frames the whole model (table, rail), ``zoom`` moves it closer
+    mj_model.vis.headlight.ambient[:] = 0.45
+    mj_model.vis.headlight.diffuse[:] = 0.65
+    camera = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(mj_model, camera)
+    camera.distance /= zoom
     data = mujoco.MjData(mj_model)
     renderer = mujoco.Renderer(mj_model, height, width)
     try:
@@ -65,7 +72,7 @@ def frames(mj_model, qpos, mocap, width: int, height: int):
             if mocap is not None:
                 data.mocap_pos[:] = mocap[t]
             mujoco.mj_forward(mj_model, data)
-            renderer.update_scene(data)
+            renderer.update_scene(data, camera)
             images.append(renderer.render().copy())
         return np.stack(images)
     finally:
@@ -103,10 +110,15 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=320, help="pixels per panel [default: 320]")
     p.add_argument("--height", type=int, default=240, help="pixels per panel [default: 240]")
     p.add_argument("--fps", type=int, default=20, help="frames per second [default: 20]")
+    p.add_argument("--zoom", type=float, default=1.0,
+                   help="camera closer by this factor than the view of the whole model "
+                        "[default: 1]")
     args = p.parse_args(argv)
     try:
         if os.path.exists(args.out):
             raise cli.UsageError(f"--out {args.out} exists; refusing to overwrite it")
+        if not args.zoom > 0:
+            raise cli.UsageError(f"--zoom must be > 0, got {args.zoom}")
         for name in ("width", "height", "fps"):
             if getattr(args, name) < 1:
                 raise cli.UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -128,7 +140,7 @@ def main(argv=None) -> int:
         return 2
     panels = []
     for label, reward, qpos, mocap in episodes(run, args.start):
-        images = frames(run.env.mj_model, qpos, mocap, args.width, args.height)
+        images = frames(run.env.mj_model, qpos, mocap, args.width, args.height, args.zoom)
         panels.append((f"{label}: reward {reward:.1f}", images))
         print(f"{label}: episode reward {reward:.2f}")
     write_gif(args.out, panels, args.fps)
