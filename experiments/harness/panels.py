@@ -125,6 +125,8 @@ PEG_SCREEN = (
     ("authors", "peg", "the authors' task"),
     ("scoring-only", "peg:scoring=reading", "the authors' physics, scored against the reading"),
     ("walls-only", "peg:walls=reading", "the authors' physics, the planner's walls at the reading"),
+    ("v0-semantics", "peg:scoring=reading,walls=reading",
+     "the authors' physics, the earlier semantics (the 2 x 2's missing cell)"),
 )
 # and, on the authors' task, what a softer MPPI temperature and a standardised Q input do for the
 # weights' effective sample size (the paper's settings are β 0.1 and raw observations)
