@@ -79,3 +79,18 @@ def test_plain_input_errors_are_answered_before_jax_loads():
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == len(cases) and all(l.startswith("run.py: error: ") for l in lines), lines
+
+
+def test_a_newer_progress_format_is_refused_in_one_line():
+    sys.path.insert(0, commands.EXPERIMENTS)
+    from harness import progress
+    from harness.errors import UsageError
+    progress.check_format({"format": progress.FORMAT}, "x")  # today's
+    progress.check_format({}, "x")                          # runs from before the field
+    for bad in (progress.FORMAT + 1, "2"):
+        try:
+            progress.check_format({"format": bad}, "--resume runs/a")
+        except UsageError as e:
+            assert str(e).startswith("--resume runs/a: its checkpoints were written by a newer")
+        else:
+            raise AssertionError(f"format {bad!r} accepted")

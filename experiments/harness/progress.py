@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
+from harness.errors import UsageError
+
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
 
@@ -63,8 +65,22 @@ def method_order(methods, grid) -> list[str]:
             + (["ppo"] if "ppo" in methods else []))
 
 
+# The progress record's schema version, saved in every checkpoint. 1: runs from before the field;
+# 2: today's. A record of a later version is refused by --resume rather than misread.
+FORMAT = 2
+
+
+def check_format(prog: dict, where: str) -> None:
+    """Raises UsageError for a progress record this code cannot read (a newer schema)."""
+    version = prog.get("format", 1)
+    if not isinstance(version, int) or version > FORMAT:
+        raise UsageError(f"{where}: its checkpoints were written by a newer mpqjax (progress "
+                         f"format {version}; this one reads up to {FORMAT}): resume it with that "
+                         "version")
+
+
 def new_progress(args, grid, has_success) -> dict:
-    return {"format": 2, "args": dict(vars(args)), "grid": [p.as_dict() for p in grid],
+    return {"format": FORMAT, "args": dict(vars(args)), "grid": [p.as_dict() for p in grid],
             "methods": {}, "rows": [], "timing": {}, "mpq_history": [], "ppo_done": {},
             "diverged": {}, "ckpt": 0, "has_success": has_success}
 

@@ -217,6 +217,8 @@ def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None)
         prog = checkpoint.restore_metadata(os.path.join(out, "checkpoints"), step)["prog"]
     except Exception as e:  # digest passed but orbax cannot read it: not ours to trust
         raise UsageError(f"--resume {out}: checkpoint {step} cannot be read ({type(e).__name__})")
+    from harness.progress import check_format
+    check_format(prog, f"--resume {out}")
     # flags added after the run started take their defaults (e.g. --normalize-obs: off)
     from harness.cli import build_parser
     args = argparse.Namespace(**dict(vars(build_parser().parse_args([])), **prog["args"]))
