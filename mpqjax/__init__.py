@@ -8,6 +8,7 @@ Modules (one concept each):
   buffer      the FIFO replay buffer (a pytree)
   schedule    lambda schedules
   train       the learning loop (``make_train``)
+  task        the task interface (a ``typing.Protocol``) and its check
   evaluate    the validation protocol
   sharding    the planner's particles split over devices (CPU cores made devices)
   checkpoint  orbax checkpoints of a run (import it explicitly)
@@ -34,7 +35,7 @@ import importlib as _importlib
 
 __version__ = "0.1.0"
 __all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_ensemble", "q_network",
-           "schedule", "sharding", "train"]
+           "schedule", "sharding", "task", "train"]
 
 
 def __getattr__(name):

@@ -45,6 +45,7 @@ from mpqjax import evaluate as evaluation
 from mpqjax import mppi
 from mpqjax import q_network
 from mpqjax import schedule
+from mpqjax import task as task_interface
 from mpqjax.validate import check_positive_ints, check_range
 
 
@@ -455,5 +456,9 @@ class Trainer:
 
 
 def make_train(env: Any, config: TrainConfig) -> Trainer:
-    """The pure functions of a run on ``env`` (purejaxrl style: ``make_train(config)``)."""
+    """The pure functions of a run on ``env`` (purejaxrl style: ``make_train(config)``).
+
+    ``env`` is any ``mpqjax.task.Task``; a missing member or an ``MPPIConfig.action_dim`` that
+    is not the task's raises here (TypeError / ValueError), not inside a traced ``plan``."""
+    task_interface.check(env, config.mppi.action_dim)
     return Trainer(env, config)
