@@ -162,13 +162,13 @@ def parse_args(argv):
 
 def check_given(args) -> None:
     """The range checks of the values given on the command line that need no task default, so
-    that they answer before anything imports JAX (``resolve`` checks them all again, defaults
-    filled in)."""
+    that they answer before anything imports JAX; ``resolve`` calls it again with every default
+    filled in, so these checks are written once."""
     for name in SIZES:
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"{flag(name)} must be >= 1, got {value}")
-        if value is not None and value > INT32_MAX:
+        if value is not None and value > INT32_MAX:  # the program's counters are int32
             raise UsageError(f"{flag(name)} = {value} overflows the program's int32 counters "
                              f"(at most {INT32_MAX})")
     for name in FLOATS:
@@ -272,17 +272,8 @@ def resolve(args, env, grid=None) -> None:
         ppo_steps, ppo_every = ppo.PRESET_BUDGETS.get(args.ppo_preset, (ppo_steps, ppo_every))
     args.ppo_steps = pick(args.ppo_steps, ppo_steps)
     args.ppo_eval_every = pick(args.ppo_eval_every, ppo_every)
-    for name in SIZES:
-        value = getattr(args, name)
-        if value < 1:
-            raise UsageError(f"{flag(name)} must be >= 1, got {value}")
-        if value > INT32_MAX:  # the step counters and indices of the program are int32
-            raise UsageError(f"{flag(name)} = {value} overflows the program's int32 counters "
-                             f"(at most {INT32_MAX})")
-    for name in FLOATS:
-        if not math.isfinite(getattr(args, name)):
-            raise UsageError(f"{flag(name)} must be a finite number, got {getattr(args, name)}")
-    if args.steps % args.eval_every:
+    check_given(args)  # every value is given now: the ranges, the int32 counters, the division
+    if args.steps % args.eval_every:  # a task without built-in defaults (check_given skips it)
         raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")
     if "ppo" in args.methods:
         from mpqjax import ppo
@@ -302,11 +293,6 @@ def resolve(args, env, grid=None) -> None:
         where = "" if point is None else f" (grid point {point.label})"
         _check_lambda(lam0, lamf, where)
         _check_bias(bias, env, where)
-    if not 0.0 <= args.discount <= 1.0:
-        raise UsageError(f"--discount must be in [0, 1], got {args.discount}")
-    for name in ("variance", "temperature", "lr"):
-        if not getattr(args, name) > 0:
-            raise UsageError(f"--{name} must be > 0, got {getattr(args, name)}")
     if args.buffer_size < args.batch_size:
         raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
     n_traj = args.seeds * len(points)
