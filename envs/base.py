@@ -24,7 +24,7 @@ import numpy as np
 
 from mpqjax import envs
 from mpqjax.envs.defaults import TaskDefaults  # noqa: F401  (plain data; the tasks import it from here)
-from mpqjax.mjx_patch import import_mjx  # noqa: F401  (the tasks import it from here)
+from mpqjax.mjx_patch import barriered, import_mjx, level_barriers  # noqa: F401  (the tasks import them from here)
 
 
 
@@ -45,11 +45,13 @@ def make_data(m: Any) -> Any:
 
 
 def mjx_step() -> Any:
-    """``mjx.step``, on XLA:CPU with its small linear algebra as elementwise arithmetic
+    """``mjx.step`` as the tasks run it: traced with a fusion barrier between the levels of a deep
+    body tree (``mpqjax.mjx_patch.barriered``: bit-identical, ~1000x faster for the peg arm on
+    XLA:CPU) and, on XLA:CPU, with its small linear algebra as elementwise arithmetic
     (``mpqjax.small_linalg``: the same physics to float rounding, about 0.7x the time for the
-    cartpole). Decided at trace time (``MPQJAX_SMALL_LINALG``)."""
+    cartpole; decided at trace time, ``MPQJAX_SMALL_LINALG``)."""
     from mpqjax import small_linalg
-    step = import_mjx().step
+    step = barriered(import_mjx().step)
     return small_linalg.elementwise_linalg(step) if small_linalg.enabled() else step
 
 

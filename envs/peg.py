@@ -64,7 +64,7 @@ import numpy as np
 
 from mpqjax.envs import PEG_OPTIONS, PEG_V0, base
 from mpqjax.envs import defaults as task_defaults
-from mpqjax.envs.base import Env, import_mjx
+from mpqjax.envs.base import Env, barriered, import_mjx
 
 mjx = import_mjx()
 
@@ -266,7 +266,8 @@ class PegInsertion(Env):
 
     # ----------------------------------------------------------------- physics
     def _tip(self, model: PegModel, qpos: jax.Array) -> jax.Array:
-        data = mjx.kinematics(model.mjx, self._data.replace(qpos=qpos))
+        # the arm is 10 bodies deep: traced with the tree-level fusion barriers (mjx_patch)
+        data = barriered(mjx.kinematics)(model.mjx, self._data.replace(qpos=qpos))
         return data.site_xpos[self._tip_id]
 
     def _read(self, key: chex.PRNGKey, model: PegModel, hole: jax.Array) -> jax.Array:

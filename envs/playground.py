@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpqjax.envs import base
-from mpqjax.envs.base import Env, TaskDefaults
+from mpqjax.envs.base import Env, TaskDefaults, level_barriers
 
 PREFIX = "playground:"
 BIASED_FIELDS = ("body_mass", "body_inertia", "body_subtreemass")
@@ -150,12 +150,13 @@ class PlaygroundTask(Env):
         return nominal, biased
 
     def reset(self, key: chex.PRNGKey, model: Any) -> Any:
-        with on_model(self._pg, model) as env:
+        with on_model(self._pg, model) as env, level_barriers():
             return env.reset(key)
 
     def step(self, model: Any, state: Any, action: jax.Array) -> tuple[Any, jax.Array]:
         action = jnp.clip(action, self.action_low, self.action_high)
-        with on_model(self._pg, model) as env:
+        # Playground steps MJX itself: its deep trees (walker, cheetah) get the fusion barriers
+        with on_model(self._pg, model) as env, level_barriers():
             nxt = env.step(state, action)
         return nxt, -nxt.reward
 

@@ -3,29 +3,37 @@
 MJX computes kinematics, com, inertia and bias forces with ``scan.body_tree``, one level of the
 body tree after the other. XLA's CPU backend fuses a whole chain of levels into one loop fusion
 and then recomputes every producer per element of every consumer: each level's quaternion is
-rebuilt for each of the 4 components of the next, so the cost grows about 4x per level of depth.
-Measured here for our 7-DOF peg arm (10 bodies deep), one ``mjx.step`` of a batch of 100 took
-2149 ms; with an ``optimization_barrier`` on the carry between levels, 2.3 ms (and the
-kinematics alone of 10 states 89 ms -> 0.22 ms). Trees shallower than ``MIN_DEPTH`` are left
-as they are (for the cartpole, depth 2, barriers measured within timing noise: 0.92-1.06x in A/A
-and A/B runs).
+rebuilt for each of the 4 components of the next, so the cost grows about 4x per level of depth
+(for our 7-DOF peg arm, 10 bodies deep, a planning batch's ``mjx.step`` about 1000x; the
+measurement is in docs/performance.md, "Deep kinematic trees"). With an ``optimization_barrier``
+on the carry between levels XLA cannot fuse across them. Trees shallower than ``MIN_DEPTH`` are
+left as they are (for the cartpole, depth 2, the barriers are within timing noise).
 
-The barrier is an identity, so results are bit-identical; it only stops XLA fusing across levels.
-``apply()`` is idempotent and is called by ``import_mjx``, the one way this project imports MJX
-(the tasks, and the library before it imports brax, which imports MJX itself).
+The barrier is an identity, so results are bit-identical; it only changes what XLA may fuse.
+It acts only where it is asked for: ``level_barriers()`` is a context manager that swaps the
+wrapped ``body_tree`` into MJX while a function is *traced* and puts MJX's own back after, and
+``barriered(fn)`` runs ``fn`` inside it. The tasks' physics functions are built with it
+(``envs.base.mjx_step``, the peg's kinematics, Playground's reset and step), so a library user
+calling a task's ``step`` gets the compiled program the project runs, and importing a task, or
+this module, changes nothing in MJX.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
+import threading
+from typing import Any, Callable
 
 import jax
 
-_APPLIED = False
 # Below this depth the recomputation is small (it grows ~4^depth), so shallow models (cartpole,
 # depth 2) keep MJX's own code path untouched.
 MIN_DEPTH = 4
+
+_LOCK = threading.RLock()
+_DEPTH = [0]  # nesting of level_barriers() (a barriered function may call another)
 
 
 def tree_depth(m) -> int:
@@ -38,14 +46,8 @@ def tree_depth(m) -> int:
     return int(depth.max(initial=0))
 
 
-def apply() -> None:
-    """Wraps ``mujoco.mjx._src.scan.body_tree`` so each level's carry passes a fusion barrier."""
-    global _APPLIED
-    if _APPLIED:
-        return
-    from mujoco.mjx._src import scan
-
-    original = scan.body_tree
+def _with_barriers(original: Callable) -> Callable:
+    """``scan.body_tree`` with a fusion barrier on each level's carry (models >= MIN_DEPTH)."""
 
     def body_tree(m, f, in_types, out_types, *args, **kwargs):
         if tree_depth(m) < MIN_DEPTH:
@@ -59,15 +61,49 @@ def apply() -> None:
         return original(m, level, in_types, out_types, *args, **kwargs)
 
     body_tree.__doc__ = original.__doc__
-    scan.body_tree = body_tree
-    _APPLIED = True
+    body_tree.__wrapped__ = original
+    return body_tree
+
+
+@contextlib.contextmanager
+def level_barriers():
+    """While active, MJX's ``scan.body_tree`` puts a fusion barrier between tree levels.
+
+    Only tracing sees it: a function traced (jitted, vmapped, scanned) inside keeps the barriers
+    in its program; on leaving, MJX's own ``body_tree`` is back. A jitted function JAX traced
+    before, outside it, keeps its cached program (JAX caches traces by function identity). Re-entrant; the swap is guarded
+    by a lock, so a thread tracing MJX elsewhere at the same moment may see the barriers too
+    (they never change a result, only XLA's fusion)."""
+    from mujoco.mjx._src import scan
+    with _LOCK:
+        if _DEPTH[0] == 0:
+            original = scan.body_tree
+            scan.body_tree = _with_barriers(original)
+        _DEPTH[0] += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _DEPTH[0] -= 1
+            if _DEPTH[0] == 0:
+                scan.body_tree = scan.body_tree.__wrapped__
+
+
+def barriered(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` traced inside ``level_barriers()`` (same arguments, same results)."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with level_barriers():
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 def import_mjx():
-    """``mujoco.mjx`` with ``apply()`` done, imported without the "Failed to import warp" line
-    mujoco-mjx prints on stdout when warp-lang is absent (we build every model with
-    ``impl="jax"``; a second process of a run must write nothing)."""
+    """``mujoco.mjx``, imported without the "Failed to import warp" line mujoco-mjx prints on
+    stdout when warp-lang is absent (we build every model with ``impl="jax"``; a second process
+    of a run must write nothing). MJX itself is left as it is (``level_barriers``)."""
     with contextlib.redirect_stdout(io.StringIO()):
         from mujoco import mjx
-    apply()  # deep kinematic trees are ~1000x slower on XLA CPU without it
     return mjx

@@ -1,0 +1,81 @@
+"""The tree-level fusion barrier (mpqjax.mjx_patch) acts only where the tasks ask for it."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mpqjax import mjx_patch
+
+mjx = mjx_patch.import_mjx()
+from mujoco.mjx._src import scan  # noqa: E402
+
+# a chain of 6 hinged links: deeper than MIN_DEPTH, so its kinematics gets the barriers
+_LINK = '<body pos="0 0 0.1"><joint type="hinge" axis="1 0 0"/><geom size="0.02" mass="0.1"/>{}</body>'
+
+
+def _chain(depth):
+    body = ""
+    for _ in range(depth):
+        body = _LINK.format(body)
+    return mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{body}</worldbody></mujoco>")
+
+
+def _barriers(fn, *args):
+    # a fresh function each time: make_jaxpr caches a traced function's program by identity
+    return str(jax.make_jaxpr(lambda *a: fn(*a))(*args)).count("optimization_barrier")
+
+
+@pytest.fixture(scope="module")
+def deep():
+    m = _chain(6)
+    assert mjx_patch.tree_depth(m) == 6 >= mjx_patch.MIN_DEPTH
+    model = mjx.put_model(m, impl="jax")
+    data = mjx.make_data(m, impl="jax").replace(qpos=jnp.linspace(-0.5, 0.7, m.nq))
+    return model, data
+
+
+def test_importing_the_tasks_leaves_mjx_as_it_is():
+    own = scan.body_tree
+    import mpqjax.envs as envs
+    envs.make("cartpole")
+    assert scan.body_tree is own and not hasattr(own, "__wrapped__")
+
+
+def test_barriers_only_inside_and_results_bit_identical(deep):
+    model, data = deep
+    own = scan.body_tree
+    assert _barriers(mjx.kinematics, model, data) == 0
+    n = _barriers(mjx_patch.barriered(mjx.kinematics), model, data)
+    assert n >= 5  # one per level after the first
+    assert scan.body_tree is own  # put back after tracing
+    plain = jax.jit(mjx.kinematics)(model, data)
+    fenced = jax.jit(mjx_patch.barriered(mjx.kinematics))(model, data)
+    np.testing.assert_array_equal(np.asarray(plain.xpos), np.asarray(fenced.xpos))
+    np.testing.assert_array_equal(np.asarray(plain.xquat), np.asarray(fenced.xquat))
+
+
+def test_nested_and_after_an_error_mjx_is_restored(deep):
+    model, data = deep
+    own = scan.body_tree
+    with mjx_patch.level_barriers():
+        with mjx_patch.level_barriers():
+            assert scan.body_tree is not own
+        assert scan.body_tree is not own
+        assert _barriers(mjx.kinematics, model, data) >= 5
+    assert scan.body_tree is own
+    with pytest.raises(ZeroDivisionError):
+        with mjx_patch.level_barriers():
+            1 / 0
+    assert scan.body_tree is own
+
+
+def test_the_tasks_step_has_them_and_shallow_trees_do_not(deep):
+    from mpqjax.envs import base
+    model, data = deep
+    assert _barriers(base.mjx_step(), model, data) >= 5
+    shallow = _chain(2)
+    m2 = mjx.put_model(shallow, impl="jax")
+    d2 = mjx.make_data(shallow, impl="jax")
+    assert _barriers(base.mjx_step(), m2, d2) == 0
