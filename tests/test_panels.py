@@ -23,6 +23,7 @@ def _run(*args):
                           timeout=900, env=commands.env())
 
 
+@pytest.mark.slow  # builds every panel's programs, or compiles a grid program
 @pytest.mark.parametrize("name", sorted(panels.PANELS))
 @pytest.mark.parametrize("scale", [1.0, 0.05])
 def test_every_panel_builds_and_passes_the_input_checks(name, scale):
@@ -40,6 +41,7 @@ def test_every_panel_builds_and_passes_the_input_checks(name, scale):
             assert 0.0 <= point.lambda_final <= point.lambda_0 <= 1.0
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_list_and_bad_input():
     r = _run("--list")
     assert r.returncode == 0 and "fixed-lambda" in r.stdout and "Fig. 2g" in r.stdout
@@ -104,6 +106,7 @@ def test_merge_matches_each_parts_biased_baseline_by_its_bias():
     assert [g["label"] for g in res["config"]["grid"]] == ["b=-0.9", "b=-0.7"]
 
 
+@pytest.mark.slow  # builds every panel's programs, or compiles a grid program
 def test_grid_program_compiles_once_for_all_traced_values():
     """One jitted block program serves any λ0, λF, b of a grid of the same size."""
     import mpqjax.envs as envs
@@ -168,15 +171,15 @@ def test_validation_table_means_each_curve_over_seeds():
 
 
 def test_off_scale_bottom_cuts_only_isolated_outliers():
-    from harness import figure_report
+    from harness import report
     curves = [-677.0, -457.0, -300.0, -171.5, -120.0, -96.0]
     # one seed collapsing at one validation (Fig. 2a, λ = 0.6, 28k): cut, just below the rest
-    bottom = figure_report.off_scale_bottom(curves + [-2722.0])
+    bottom = report.off_scale_bottom(curves + [-2722.0])
     assert bottom == pytest.approx(-677.0 - 0.12 * (677.0 - 96.0))
     # two isolated points both go, the lowest first
-    assert figure_report.off_scale_bottom(curves + [-2722.0, -9000.0]) == bottom
+    assert report.off_scale_bottom(curves + [-2722.0, -9000.0]) == bottom
     # nothing isolated: the whole range stays (a start at -677 is data, not an outlier)
-    assert figure_report.off_scale_bottom(curves) is None
+    assert report.off_scale_bottom(curves) is None
     # a diverged curve that stays low is many low points close together: it stays in range
-    assert figure_report.off_scale_bottom(curves + [-5e4, -5.1e4, -5.2e4]) is None
-    assert figure_report.off_scale_bottom([-1e4, -1.0]) is None  # too few points to judge
+    assert report.off_scale_bottom(curves + [-5e4, -5.1e4, -5.2e4]) is None
+    assert report.off_scale_bottom([-1e4, -1.0]) is None  # too few points to judge

@@ -112,10 +112,8 @@ def write(panel, spec, plan, finished, out):
                 for p in res.get("parts", [])]
     results, _ = report.finite_only(results)
     rows = [dict(r, program=name) for name, (_, rs) in finished.items() for r in rs]
-    store.write_atomic(os.path.join(out, "curves.csv"), report.csv_text(rows, FIELDS))
-    store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
-    draw(panel, results, plan, finished, os.path.join(out, "figure.png"))
-    store.seal(out, ["results.json", "curves.csv", "figure.png"])
+    report.write_results(out, results, rows, fields=FIELDS, plot_name="figure.png",
+                         plot_fn=lambda path: draw(panel, results, plan, finished, path))
     return results
 
 
@@ -170,10 +168,9 @@ def _draw_curves(panel, results, plan, finished, plt):
             if "mpq" in program.methods:
                 bias_color.setdefault(point.bias, colors[i])
                 i += 1
-    for col, (key, prefix, ylabel) in enumerate(
-            [("reward", "", "average reward")] + ([("success_rate", "success_", "success rate")]
-                                                 if has_success else [])):
-        ax, i, drawn = axes[0, col], 0, []
+    for col, success in enumerate([False] + [True] * has_success):
+        key, prefix = ("success_rate", "success_") if success else ("reward", "")
+        curves, baselines, i = [], [], 0
         for program, args in plan:
             res, rows = finished[program.name]
             for m, r in res["methods"].items():
@@ -183,73 +180,27 @@ def _draw_curves(panel, results, plan, finished, plt):
                 label = tag(program, args) + r["label"].replace("MPQ(λ), ", "MPQ(λ) ")
                 if "diverged" in r:
                     label += f" (diverged at {r['diverged']['step']:,})"
-                report.band(ax, x, y, colors[i], label)
-                if not prefix and y.size:
-                    drawn.append((x, np.nanmean(y, axis=0), colors[i]))
+                curves.append((x, y, colors[i], label))
                 i += 1
             if panel.reference is None or program.name == panel.reference:
                 for m, r in res["methods"].items():
                     base = m.split(":")[0]
                     if base == "mppi-true":
-                        report.dashed(ax, dict(r, label=base_label(program, args, "MPPI true")),
-                                      "tab:green", "final", prefix)
+                        baselines.append((dict(r, label=base_label(program, args, "MPPI true")),
+                                          "tab:green", "final"))
                     elif base == "mppi-biased":
-                        report.dashed(ax, dict(r, label=base_label(program, args, r["label"].replace(
+                        baselines.append((dict(r, label=base_label(program, args, r["label"].replace(
                             "MPPI (biased model)", "MPPI biased"))),
                             "tab:red" if ":" not in m else bias_color.get(r["planner_bias"], "tab:red"),
-                            "final", prefix)
+                            "final"))
                     elif base == "ppo":
-                        report.dashed(ax, r, "tab:purple", "asymptotic", prefix)
-        ax.set_xlim(0, results["steps"])
-        ax.set_xlabel("training steps (real env steps)")
-        ax.set_ylabel(f"{ylabel} ({plan[0][1].eval_episodes} validation episodes)")
-        if prefix:
-            ax.set_ylim(-0.03, 1.03)
-        else:
-            _mark_off_scale(ax, drawn, [ln.get_ydata()[0] for ln in ax.get_lines()
-                                        if ln.get_linestyle() == "--"])
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=7.5, ncol=2 if i > 5 else 1)
+                        baselines.append((r, "tab:purple", "asymptotic"))
+        ylabel = "success rate" if success else "average reward"
+        report.draw_curves(axes[0, col], curves, baselines, steps=results["steps"],
+                           success=success,
+                           ylabel=f"{ylabel} ({plan[0][1].eval_episodes} validation episodes)")
     axes[0, 0].set_title(_title(panel, results), fontsize=9.5)
     return fig
-
-
-def off_scale_bottom(values):
-    """The y-axis bottom that leaves out isolated outliers, or None when there are none.
-
-    The lowest value is an outlier when the gap from it to the next one is larger than the
-    range of all the values above it: one seed collapsing at one validation (Fig. 2a, λ = 0.6,
-    28k steps: a curve mean of -2722, one seed at -7964, among points from -677 to -96) would
-    otherwise squeeze every curve into a flat line. Repeated from the bottom up, so two such
-    points both go; a curve that diverges and stays low has many low points close together and
-    stays in range."""
-    import numpy as np
-    v = np.sort(np.asarray([x for x in values if np.isfinite(x)], np.float64))
-    k = 0
-    while len(v) - k >= 3 and v[k + 1] - v[k] > v[-1] - v[k + 1]:
-        k += 1
-    if k == 0:
-        return None
-    span = max(v[-1] - v[k], 1.0)
-    return v[k] - 0.12 * span
-
-
-def _mark_off_scale(ax, drawn, baselines):
-    """Cut the reward axis above isolated outliers (off_scale_bottom) and mark each cut-off
-    seed mean on the bottom edge: a down-triangle in its curve's colour with its value."""
-    values = [m for _, mean, _ in drawn for m in mean] + list(baselines)
-    bottom = off_scale_bottom(values)
-    if bottom is None:
-        return
-    # the top as autoscale would set it without the outliers' s.e. bands (they reach far up)
-    top = max(values)
-    ax.set_ylim(bottom=bottom, top=min(ax.get_ylim()[1], top + 0.1 * (top - bottom)))
-    for x, mean, color in drawn:
-        for xs, m in zip(x, mean):
-            if m < bottom:
-                ax.plot([xs], [bottom], color=color, marker="v", ms=8, clip_on=False)
-                ax.annotate(f"{m:,.0f} (off scale)", (xs, bottom), textcoords="offset points",
-                            xytext=(6, 4), fontsize=7, color=color)
 
 
 def _draw_hk(panel, results, plan, finished, plt):

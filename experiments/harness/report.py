@@ -131,14 +131,16 @@ def csv_text(rows, fields=CSV_FIELDS):
 Q_FILE = "q_final.msgpack"
 
 
-def write_results(out, results, rows, plot_fn=None):
-    """curves.csv, results.json and (optionally) the plot, then SHA256SUMS over them and over
-    the learned Qhat (``Q_FILE``) where the run wrote one."""
-    store.write_atomic(os.path.join(out, "curves.csv"), csv_text(rows))
+def write_results(out, results, rows, plot_fn=None, fields=CSV_FIELDS, plot_name="curves.png"):
+    """The one writer of a sealed results folder (a run's and a figure's): curves.csv (``rows``
+    as ``fields``), results.json and (optionally) the plot ``plot_fn(path)`` draws, then
+    SHA256SUMS over them and over the learned Qhat (``Q_FILE``) where the run wrote one."""
+    store.write_atomic(os.path.join(out, "curves.csv"), csv_text(rows, fields))
     store.write_atomic(os.path.join(out, "results.json"), json.dumps(results, indent=2) + "\n")
     names = ["results.json", "curves.csv"]
     if plot_fn is not None:
-        plot_fn(os.path.join(out, "curves.png"))
+        plot_fn(os.path.join(out, plot_name))
+        names.append(plot_name)
     if os.path.exists(os.path.join(out, Q_FILE)):
         names.append(Q_FILE)
     store.seal(out, names)
@@ -182,26 +184,91 @@ def dashed(ax, r, color, which, prefix=""):
         ax.axhspan(mean - se, mean + se, color=color, alpha=0.12, lw=0)
 
 
-def _paper_panel(ax, results, rows, args, key, prefix, ylabel):
-    """The paper's Fig. 2/3 layout: MPQ(λ) over its training steps, MPPI and PPO's asymptote
-    dashed. key/prefix select reward ("reward", "") or success rate ("success_rate", "success_")."""
+def draw_curves(ax, curves, baselines, *, steps, ylabel, success=False):
+    """One panel of the paper's Fig. 2/3 layout, the run plot's and the figure plot's alike.
+
+    curves: (x [P], y [seeds, P], colour, label) of each MPQ(λ) curve, drawn as the mean over
+    seeds with a ± s.e. band; baselines: (summary, colour, which) of each method drawn as a dashed
+    line at its ``which`` ("final" or "asymptotic") mean with its s.e. (``dashed``). ``success``:
+    the success-rate panel (y in [0, 1]); otherwise the reward axis is cut above isolated
+    outliers (``off_scale_bottom``), each cut-off mean marked on the bottom edge."""
+    import numpy as np
+    prefix = "success_" if success else ""
+    drawn = []
+    for x, y, color, label in curves:
+        band(ax, x, y, color, label)
+        if not success and y.size:
+            drawn.append((x, np.nanmean(y, axis=0), color))
+    for r, color, which in baselines:
+        dashed(ax, r, color, which, prefix)
+    ax.set_xlim(0, steps)
+    ax.set_xlabel("training steps (real env steps)")
+    ax.set_ylabel(ylabel)
+    if success:
+        ax.set_ylim(-0.03, 1.03)
+    else:
+        _mark_off_scale(ax, drawn, [ln.get_ydata()[0] for ln in ax.get_lines()
+                                    if ln.get_linestyle() == "--"])
+    ax.grid(alpha=0.3)
+    many = len(curves) > 5
+    ax.legend(loc="lower right", fontsize=7.5 if many else 9, ncol=2 if many else 1)
+
+
+def off_scale_bottom(values):
+    """The y-axis bottom that leaves out isolated outliers, or None when there are none.
+
+    The lowest value is an outlier when the gap from it to the next one is larger than the
+    range of all the values above it: one seed collapsing at one validation (Fig. 2a, λ = 0.6,
+    28k steps: a curve mean of -2722, one seed at -7964, among points from -677 to -96) would
+    otherwise squeeze every curve into a flat line. Repeated from the bottom up, so two such
+    points both go; a curve that diverges and stays low has many low points close together and
+    stays in range."""
+    import numpy as np
+    v = np.sort(np.asarray([x for x in values if np.isfinite(x)], np.float64))
+    k = 0
+    while len(v) - k >= 3 and v[k + 1] - v[k] > v[-1] - v[k + 1]:
+        k += 1
+    if k == 0:
+        return None
+    span = max(v[-1] - v[k], 1.0)
+    return v[k] - 0.12 * span
+
+
+def _mark_off_scale(ax, drawn, baselines):
+    """Cut the reward axis above isolated outliers (off_scale_bottom) and mark each cut-off
+    seed mean on the bottom edge: a down-triangle in its curve's colour with its value."""
+    values = [m for _, mean, _ in drawn for m in mean] + list(baselines)
+    bottom = off_scale_bottom(values)
+    if bottom is None:
+        return
+    # the top as autoscale would set it without the outliers' s.e. bands (they reach far up)
+    top = max(values)
+    ax.set_ylim(bottom=bottom, top=min(ax.get_ylim()[1], top + 0.1 * (top - bottom)))
+    for x, mean, color in drawn:
+        for xs, m in zip(x, mean):
+            if m < bottom:
+                ax.plot([xs], [bottom], color=color, marker="v", ms=8, clip_on=False)
+                ax.annotate(f"{m:,.0f} (off scale)", (xs, bottom), textcoords="offset points",
+                            xytext=(6, 4), fontsize=7, color=color)
+
+
+def _run_panel(ax, results, rows, args, success):
+    """A run's reward (or success-rate) panel: its MPQ(λ) curves and dashed baselines."""
     import numpy as np
     methods = results["methods"]
+    key = "success_rate" if success else "reward"
+    curves = []
     for i, m in enumerate(k for k in methods if k.startswith("mpq")):
         g = methods[m].get("grid", {})
         label = (f"MPQ(λ), λ {g.get('lambda_0', args.lambda_0):g}→{g.get('lambda_final', args.lambda_final):g}"
                  if m == "mpq" else methods[m]["label"])
-        band(ax, np.array(methods[m]["curve_steps"]), seed_curves(rows, m, key)[1],
-             "tab:blue" if m == "mpq" else f"C{i}", label)
-    for m, r in methods.items():
-        base = m.split(":")[0]
-        if base in DASHED:
-            dashed(ax, r, DASHED[base][0], DASHED[base][1], prefix)
-    ax.set_xlim(0, args.steps)
-    ax.set_xlabel("training steps (real env steps)")
-    ax.set_ylabel(f"{ylabel} ({args.eval_episodes} validation episodes)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=9)
+        curves.append((np.array(methods[m]["curve_steps"]), seed_curves(rows, m, key)[1],
+                       "tab:blue" if m == "mpq" else f"C{i}", label))
+    baselines = [(r, *DASHED[m.split(":")[0]]) for m, r in methods.items()
+                 if m.split(":")[0] in DASHED]
+    ylabel = "success rate" if success else "average reward"
+    draw_curves(ax, curves, baselines, steps=args.steps, success=success,
+                ylabel=f"{ylabel} ({args.eval_episodes} validation episodes)")
 
 
 def save_figure(fig, path):
@@ -226,15 +293,14 @@ def plot(results, rows, path, args):
     n_panels = 1 + has_success + has_ppo
     fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 4.5), dpi=120, squeeze=False)
     ax = axes[0, 0]
-    _paper_panel(ax, results, rows, args, "reward", "", "average reward")
+    _run_panel(ax, results, rows, args, success=False)
     n = args.seeds
     physics = getattr(args, "physics", "mjx")
     ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
                  f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.), {physics} physics", fontsize=10)
     if has_success:
         ax_s = axes[0, 1]
-        _paper_panel(ax_s, results, rows, args, "success_rate", "success_", "success rate")
-        ax_s.set_ylim(-0.03, 1.03)
+        _run_panel(ax_s, results, rows, args, success=True)
         ax_s.set_title("success rate", fontsize=10)
     if has_ppo:
         ax2 = axes[0, n_panels - 1]
