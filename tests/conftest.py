@@ -32,16 +32,31 @@ def cartpole():
     return envs.make("cartpole")
 
 
-# The heaviest test files first (pytest's --durations output, which CI prints, shows which).
-# pytest-xdist's --dist loadfile hands files to the workers in collection order; longest first,
-# the two workers end close together instead of one waiting on a long file handed out last.
-# Files not named keep their order, after these.
-_HEAVY_FIRST = ("test_figures.py", "test_gpu_check.py", "test_cli.py", "test_c_physics.py", "test_reliability.py",
-                "test_train.py", "test_cluster.py", "test_integrity.py", "test_pen.py",
-                "test_sharding.py", "test_panels.py", "test_peg.py", "test_ppo.py",
-                "test_failures.py", "test_docs.py")
+@pytest.fixture(scope="session")
+def reference_run(tmp_path_factory):
+    """What the tiny reference run (commands.FLAGS) reports, run once per process: the
+    interrupted and damaged runs of test_reliability and test_integrity must equal it."""
+    import commands
+    out = str(tmp_path_factory.mktemp("ref") / "run")
+    r = commands.run(*commands.FLAGS, "--out", out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return commands.results(out)
 
 
 def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
-    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
+    """The xdist work units (``--dist loadgroup``): a test goes with its file, so the file's
+    module-scoped compiled fixtures are built once, and the files whose tests compare against
+    the reference run (``reference_run``) share one unit, so it runs once. The units with the
+    most slow tests go first: xdist hands units to the workers in collection order, so the long
+    ones start early and the two workers end close together."""
+    files = [os.path.basename(str(item.fspath)) for item in items]
+    shared = {f for f, item in zip(files, items) if "reference_run" in item.fixturenames}
+    units = ["reference-run" if f in shared else f for f in files]
+    slow = {}
+    for unit, item in zip(units, items):
+        slow[unit] = slow.get(unit, 0) + (item.get_closest_marker("slow") is not None)
+    order = {unit: i for i, unit in enumerate(dict.fromkeys(units))}
+    ranked = sorted(zip(units, items), key=lambda p: (-slow[p[0]], order[p[0]]))
+    items[:] = [item for _, item in ranked]
+    for unit, item in ranked:
+        item.add_marker(pytest.mark.xdist_group(unit))

@@ -16,6 +16,10 @@ from mpqjax.envs import peg as peg_mod
 # the peg's earlier model: the C backend's mechanics through a contact it reaches in a few steps
 # (test_peg checks the authors' model against mj_step and MJX)
 TASKS = ("cartpole", "peg-mass:model=v0", "pen")
+# the contact tasks' cases are slow (their models build and compile for seconds): the fast
+# subset keeps the cartpole's
+_SLOW = {n: () if n == "cartpole" else pytest.mark.slow for n in TASKS}
+PARAMS = [pytest.param(n, marks=_SLOW[n]) for n in TASKS]
 
 
 def _actions(name, env, steps, seed=0):
@@ -54,22 +58,31 @@ def _host_model(env, mjx_model):
     return m
 
 
+def _task(name):
+    env_c, env_x = envs.make(name, physics="c"), envs.make(name)
+    true, biased = env_c.make_models(env_c.nominal_model(), env_c.defaults.bias)
+    phys = (lambda m: m.mjx) if name.startswith("peg") else (lambda m: m)
+    return dict(c=env_c, mjx=env_x, true=true, biased=biased, phys=phys,
+                rollout=jax.jit(env_c.rollout), step_c=jax.jit(jax.vmap(
+                    env_c.step, in_axes=(None, 0, 0))),
+                scan_x=jax.jit(lambda m, s, a, e=env_x: jax.lax.scan(
+                    lambda c, x: (e.step(m, c, x)[0],) * 2, s, a)[1]))
+
+
+class _Tasks(dict):
+    """Each task built on first use, once per module (the fast subset builds only cartpole)."""
+
+    def __missing__(self, name):
+        self[name] = _task(name)
+        return self[name]
+
+
 @pytest.fixture(scope="module")
 def tasks():
-    out = {}
-    for name in TASKS:
-        env_c, env_x = envs.make(name, physics="c"), envs.make(name)
-        true, biased = env_c.make_models(env_c.nominal_model(), env_c.defaults.bias)
-        phys = (lambda m: m.mjx) if name.startswith("peg") else (lambda m: m)
-        out[name] = dict(c=env_c, mjx=env_x, true=true, biased=biased, phys=phys,
-                         rollout=jax.jit(env_c.rollout), step_c=jax.jit(jax.vmap(
-                             env_c.step, in_axes=(None, 0, 0))),
-                         scan_x=jax.jit(lambda m, s, a, e=env_x: jax.lax.scan(
-                             lambda c, x: (e.step(m, c, x)[0],) * 2, s, a)[1]))
-    return out
+    return _Tasks()
 
 
-@pytest.mark.parametrize("name", TASKS)
+@pytest.mark.parametrize("name", PARAMS)
 def test_c_rollout_equals_mj_step_on_the_biased_model(tasks, name):
     """One T-step host call = mj_step on a host-modified MjModel, to float32 rounding, through
     contacts (peg: the peg pressed onto the table; pen: fingers on the pen); and the bias really
@@ -108,7 +121,8 @@ def test_c_rollout_equals_mj_step_on_the_biased_model(tasks, name):
 
 
 @pytest.mark.parametrize("name, atol_q, vel_frac", [
-    ("cartpole", 1e-5, 1e-5), ("peg-mass:model=v0", 2e-3, 0.05), ("pen", 5e-3, 0.05)])
+    pytest.param(n, a, v, marks=_SLOW[n]) for n, a, v in
+    (("cartpole", 1e-5, 1e-5), ("peg-mass:model=v0", 2e-3, 0.05), ("pen", 5e-3, 0.05))])
 def test_c_step_matches_the_mjx_backend(tasks, name, atol_q, vel_frac):
     """From every state of an MJX trajectory (biased model, contacts included), one control step
     of each backend: within the task tests' MJX-vs-C tolerances (test_peg, test_pen). All T
@@ -127,7 +141,7 @@ def test_c_step_matches_the_mjx_backend(tasks, name, atol_q, vel_frac):
     np.testing.assert_allclose(nxt.qvel, traj.qvel, atol=max(vel_frac * speed, 1e-5))
 
 
-@pytest.mark.parametrize("name", TASKS)
+@pytest.mark.parametrize("name", PARAMS)
 def test_horizon_rollout_equals_scanned_steps(tasks, name):
     """The whole-horizon fast path is the same function as H calls of ``step`` (states and
     costs), for each backend: exactly for MJX, to float32 rounding for C (one call keeps float64

@@ -36,6 +36,7 @@ def run(*args, timeout=600):
                           timeout=timeout, env=commands.env())
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_help_explains_every_flag():
     r = run("--help")
     assert r.returncode == 0
@@ -89,6 +90,7 @@ def test_bad_input_is_one_line_exit_2(args, words, tmp_path, monkeypatch, capsys
     assert not (tmp_path / "o").exists()  # a start that fails leaves no --out behind
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 @pytest.mark.parametrize("args, words", [
     (["--env", "nope"], "valid names: cartpole"),        # the parser's checks
     (["--no-such-flag"], "unrecognized arguments"),      # argparse's own error, as one line

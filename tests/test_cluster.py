@@ -109,6 +109,7 @@ def test_supervisor_filter_drops_xla_log_and_flags_its_abort():
     assert seen
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_imports_write_nothing_without_warp_lang():
     # mujoco-mjx prints "Failed to import warp" on stdout when warp-lang is absent (CI has no
     # playground extra); a run's second process must write nothing, whatever imports MJX first

@@ -13,6 +13,8 @@ import pytest
 
 from commands import ROOT
 
+pytestmark = pytest.mark.slow  # builds the site and runs the pages' examples (some in subprocesses)
+
 PAGES = ["README.md"] + sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md"))
                                if not os.path.islink(p))
 

@@ -14,7 +14,7 @@ import pytest
 
 import commands
 from commands import RUN
-from test_reliability import FLAGS
+from commands import FLAGS
 
 pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
 

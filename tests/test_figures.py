@@ -17,7 +17,7 @@ TINY_FIG = os.path.join(ROOT, "tests", "tiny_figure.py")  # the horizon panel at
 sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
 import commands  # noqa: E402
-from test_reliability import hold_folder  # noqa: E402
+from commands import hold_folder  # noqa: E402
 
 pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
 

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "experiments"))
 
-from test_reliability import FLAGS, _results, _run, _start_and_wait, uninterrupted  # noqa: F401
+from commands import results as _results, run as _run, start_and_wait as _start_and_wait
 
 pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
 
@@ -109,12 +109,12 @@ def test_every_damage_fails_its_digest_and_is_set_aside(damage, stopped, tmp_pat
     _says_it_falls_back(capsys.readouterr().err, out, newest, previous)
 
 
-def test_damaged_latest_checkpoint_falls_back_and_matches(stopped, uninterrupted, tmp_path):
+def test_damaged_latest_checkpoint_falls_back_and_matches(stopped, reference_run, tmp_path):
     out, newest, previous = _damaged_copy(stopped, tmp_path, flip_bit)
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
     _says_it_falls_back(r.stderr, out, newest, previous)
-    assert _results(out) == uninterrupted  # never a number from the damaged checkpoint
+    assert _results(out) == reference_run  # never a number from the damaged checkpoint
 
 
 def test_no_good_checkpoint_exits_2(stopped, tmp_path):
@@ -128,7 +128,7 @@ def test_no_good_checkpoint_exits_2(stopped, tmp_path):
     assert len(lines) == 1 and "no checkpoint passes its digest" in lines[0]
 
 
-def test_damaged_results_of_a_finished_run_are_rebuilt(uninterrupted, stopped, tmp_path):
+def test_damaged_results_of_a_finished_run_are_rebuilt(reference_run, stopped, tmp_path):
     out = str(tmp_path / "run")
     shutil.copytree(stopped, out)
     assert _run("--resume", out, "--no-progress").returncode == 0
@@ -139,6 +139,6 @@ def test_damaged_results_of_a_finished_run_are_rebuilt(uninterrupted, stopped, t
     r = _run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "results.json does not match its digest" in r.stderr
-    assert _results(out) == uninterrupted
+    assert _results(out) == reference_run
     assert subprocess.run(["sha256sum", "-c", "SHA256SUMS"], cwd=out,
                           capture_output=True).returncode == 0

@@ -165,6 +165,7 @@ def test_success_counts_steps_anywhere_in_the_episode(peg):
     np.testing.assert_array_equal(evaluate.succeeded(v0, flags), [False, True, False])
 
 
+@pytest.mark.slow  # a contact task against C MuJoCo: seconds of model building and compiling
 def test_mjx_matches_c_mujoco_in_free_space():
     """The MJX build (the peg a capsule, its inertia the cylinder's) against C MuJoCo on what
     both share: the arm moving under the motors, joint limits and RK4, before any contact."""
@@ -234,3 +235,12 @@ def test_peg_mass_variant_changes_only_the_peg():
         if b:
             sub[m.body_parentid[b]] += sub[b]
     np.testing.assert_allclose(np.asarray(biased.mjx.body_subtreemass), sub, rtol=1e-5)
+
+
+def test_the_arms_kinematics_is_traced_with_the_tree_level_barriers(peg):
+    # 10 bodies deep: without mjx_patch's barriers XLA:CPU recomputes each level ~4x per depth
+    env, _, reset, models = peg
+    true_model, _ = models(env.nominal_model(), -1.0)
+    s = reset(jax.random.PRNGKey(0), true_model)
+    jaxpr = str(jax.make_jaxpr(lambda m, s, a: env.step(m, s, a))(true_model, s, jnp.zeros(7)))
+    assert jaxpr.count("optimization_barrier") >= 8

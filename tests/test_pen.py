@@ -41,6 +41,7 @@ def _c_reward_and_obs(env, d, goal_euler):
     return r, obs, goal
 
 
+@pytest.mark.slow  # a contact task against C MuJoCo: seconds of model building and compiling
 def test_mjx_matches_c_mujoco_and_dapg_reward(pen, observe):
     """20 control steps (100 physics steps) of random hand motion from the start, fingers
     touching the pen from step 5: reward and observation equal DAPG's computed on C MuJoCo, and

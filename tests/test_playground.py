@@ -15,6 +15,8 @@ import pytest
 import mpqjax.envs as envs
 from mpqjax.envs import playground
 
+pytestmark = pytest.mark.slow  # the optional extra's envs: each builds and compiles for seconds
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NAME = "playground:CartpoleSwingup"
 needs_extra = pytest.mark.skipif(not playground.available(),
@@ -95,7 +97,6 @@ def test_bias_scales_the_fields_and_reaches_the_physics(task):
     np.testing.assert_allclose(np.asarray(s_b.data.qvel), v_biased, atol=1e-5)
 
 
-@pytest.mark.slow  # a subprocess run or a learning check
 @needs_extra
 def test_tiny_cli_run_end_to_end(tmp_path):
     out = str(tmp_path / "run")

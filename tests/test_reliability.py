@@ -1,6 +1,5 @@
 """Checkpoint/resume after SIGKILL and SIGINT, determinism, NaN particles, divergence, bad configs."""
 
-import json
 import os
 import random
 import signal
@@ -14,144 +13,85 @@ import numpy as np
 import pytest
 
 from mpqjax import evaluate, mppi, train
-import commands
+from commands import EXPERIMENTS, FLAGS, results, run, start_and_wait
 from toy_env import PointMass
-
-from commands import ROOT, RUN
-FLAGS = ["--steps", "40", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
-         "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-         "--methods", "mpq,mppi-true", "--physics", "c", "--no-progress"]
-
-
-def _run(*args):
-    return subprocess.run([sys.executable, RUN, *args], capture_output=True, text=True,
-                          timeout=600, env=commands.env())
-
-
-def _latest_checkpoint(out):
-    d = os.path.join(out, "checkpoints")
-    steps = [int(n) for n in os.listdir(d) if n.isdigit()] if os.path.isdir(d) else []
-    return max(steps, default=0)
-
-
-def _start_and_wait(out, n_checkpoints):
-    proc = subprocess.Popen([sys.executable, RUN, *FLAGS, "--out", out], env=commands.env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while _latest_checkpoint(out) < n_checkpoints:
-        assert proc.poll() is None, proc.communicate()
-        assert time.time() < deadline
-        time.sleep(0.05)
-    return proc
-
-
-def _results(out):
-    res = json.load(open(os.path.join(out, "results.json")))
-    csv = [line.split(",")[:8] for line in open(os.path.join(out, "curves.csv"))]
-    with open(os.path.join(out, "q_final.msgpack"), "rb") as f:  # the learned Q, bit for bit
-        q = f.read()
-    return res["methods"], csv, q
-
-
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("ref") / "run")
-    r = _run(*FLAGS, "--out", out)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return _results(out)
 
 
 @pytest.mark.slow  # a subprocess run or a learning check
-def test_sigkill_then_resume_gives_identical_results(uninterrupted, tmp_path):
+def test_sigkill_then_resume_gives_identical_results(reference_run, tmp_path):
     """Also same-seed determinism across processes: the killed process's checkpointed state is
     what the resumed run goes on from, so any difference from the uninterrupted run's would show
     in the final numbers (bit for bit, timings aside)."""
     out = str(tmp_path / "killed")
     rng = random.Random(os.getpid())
-    proc = _start_and_wait(out, rng.randint(2, 6))
+    proc = start_and_wait(out, rng.randint(2, 6))
     time.sleep(rng.uniform(0.0, 1.0))  # anywhere inside a block, or inside a save
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not os.path.exists(os.path.join(out, "results.json"))
-    r = _run("--resume", out, "--no-progress")
+    r = run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert _results(out) == uninterrupted
+    assert results(out) == reference_run
 
 
 @pytest.mark.slow  # a subprocess run or a learning check
-def test_sigint_checkpoints_and_exits_cleanly(uninterrupted, tmp_path):
+def test_sigint_checkpoints_and_exits_cleanly(reference_run, tmp_path):
     out = str(tmp_path / "interrupted")
-    proc = _start_and_wait(out, 3)
+    proc = start_and_wait(out, 3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err[-2000:]
     assert "checkpoint saved" in err and "--resume" in err and "Traceback" not in err
-    r = _run("--resume", out, "--no-progress")
+    r = run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert _results(out) == uninterrupted
-    again = _run("--resume", out)
+    assert results(out) == reference_run
+    again = run("--resume", out)
     assert again.returncode == 2 and "has finished" in again.stderr
 
 
-HOLD = """
-import sys, time
-sys.path.insert(0, {experiments!r})
-from harness import store
-store.claim({path!r})
-print("held", flush=True)
-time.sleep(600)
-"""
-
-
-def hold_folder(path):
-    """A process that holds ``path`` (``store.claim``) until killed; returns once it does."""
-    code = HOLD.format(experiments=os.path.join(ROOT, "experiments"), path=path)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "held"
-    return proc
 
 
 @pytest.mark.slow  # a subprocess run or a learning check
-def test_a_folder_in_use_is_refused(uninterrupted, tmp_path):
+def test_a_folder_in_use_is_refused(reference_run, tmp_path):
     """A --resume (or a new run) on the folder of a run that is still going exits 2 naming the
     holder, before it reads a checkpoint: it would take the live run's half-written checkpoint
     for a damaged one and move it away. The lock goes with the process (here: it finishes)."""
     out = str(tmp_path / "live")
-    proc = _start_and_wait(out, 2)
+    proc = start_and_wait(out, 2)
     proc.send_signal(signal.SIGSTOP)  # holds the folder, whatever the machine's speed
     try:
-        r = _run("--resume", out, "--no-progress")
+        r = run("--resume", out, "--no-progress")
         assert r.returncode == 2, r.stderr[-2000:]
         assert f"in use by pid {proc.pid}" in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
         assert not os.path.exists(os.path.join(out, "damaged-checkpoints"))
-        r = _run(*FLAGS, "--out", out)
+        r = run(*FLAGS, "--out", out)
         assert r.returncode == 2 and "refusing to overwrite" in r.stderr
     finally:
         proc.send_signal(signal.SIGCONT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err[-2000:]
-    assert _results(out) == uninterrupted
-    again = _run("--resume", out)
+    assert results(out) == reference_run
+    again = run("--resume", out)
     assert again.returncode == 2 and "has finished" in again.stderr
 
 
 @pytest.mark.slow  # a subprocess run or a learning check
-def test_second_signal_stops_at_once(uninterrupted, tmp_path):
+def test_second_signal_stops_at_once(reference_run, tmp_path):
     """End to end: two SIGTERMs give exit code 143, no traceback, and a run that resumes from its
     last good checkpoint to the uninterrupted run's numbers (where the second lands in the block
     depends on the machine's speed: the handler itself is checked below)."""
     out = str(tmp_path / "twice")
-    proc = _start_and_wait(out, 2)
+    proc = start_and_wait(out, 2)
     proc.send_signal(signal.SIGTERM)
     time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 143, err[-2000:]
     assert "Traceback" not in err
-    r = _run("--resume", out, "--no-progress")
+    r = run("--resume", out, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert _results(out) == uninterrupted
+    assert results(out) == reference_run
 
 
 SECOND_SIGNAL = """
@@ -169,11 +109,12 @@ print("not stopped")
 """
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_second_signal_handler_exits_with_one_line():
     """The handler alone, in a process of its own: the first signal asks for a stop after the
     block, the second exits at once (128 + signum) with one line that says how to resume; it
     used to raise KeyboardInterrupt: a traceback, then a wait for the running XLA program."""
-    code = SECOND_SIGNAL.format(experiments=os.path.join(ROOT, "experiments"))
+    code = SECOND_SIGNAL.format(experiments=EXPERIMENTS)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     done = time.time()
     assert r.returncode == 143, r.stderr
@@ -184,12 +125,13 @@ def test_second_signal_handler_exits_with_one_line():
     assert "python experiments/run.py --resume runs/x" in r.stderr
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_resume_bad_input(tmp_path):
-    r = _run("--resume", str(tmp_path / "nothing"))
+    r = run("--resume", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "no such folder" in r.stderr
-    r = _run("--resume", str(tmp_path))
+    r = run("--resume", str(tmp_path))
     assert r.returncode == 2 and "no checkpoint found" in r.stderr
-    r = _run("--resume", str(tmp_path), "--steps", "10")
+    r = run("--resume", str(tmp_path), "--steps", "10")
     assert r.returncode == 2 and "drop --steps" in r.stderr
 
 

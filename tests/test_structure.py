@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import commands
 
 HARNESS = os.path.join(commands.EXPERIMENTS, "harness")
@@ -43,6 +45,7 @@ def test_the_harness_import_graph_has_no_circle():
     assert _imports(os.path.join(HARNESS, "runner.py")) >= {"cli", "progress", "report", "store"}
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_the_input_checking_modules_load_no_jax():
     code = ("import sys; sys.path.insert(0, %r)\n"
             "import %s\n"
@@ -60,6 +63,7 @@ def test_the_input_checking_modules_load_no_jax():
     assert r.returncode == 0, r.stderr[-2000:]
 
 
+@pytest.mark.slow  # a subprocess run or a learning check
 def test_plain_input_errors_are_answered_before_jax_loads():
     """A range error, an unknown task or method, a bad task option: exit 2 from run.py's main
     with JAX, MuJoCo and NumPy never imported (so in well under 2 s, not after the 5-20 s of
