@@ -5,6 +5,8 @@ Modules (one concept each):
   mppi        the MPPI planner over any JAX dynamics
   q_network   the Q-network (flax) and its Adam update (optax)
   q_ensemble  E Q-heads as one vmapped module, bootstrap-trained: Q's uncertainty
+  model_error the learned errors of Q and of the biased model, in value units
+  adaptive_lambda  λ per horizon step from those errors, by inverse variance
   buffer      the FIFO replay buffer (a pytree)
   schedule    lambda schedules
   train       the learning loop (``make_train``)
@@ -34,8 +36,8 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "envs"))
 import importlib as _importlib
 
 __version__ = "0.1.0"
-__all__ = ["blend", "blended_q", "buffer", "evaluate", "mppi", "q_ensemble", "q_network",
-           "schedule", "sharding", "task", "train"]
+__all__ = ["adaptive_lambda", "blend", "blended_q", "buffer", "evaluate", "model_error", "mppi",
+           "q_ensemble", "q_network", "schedule", "sharding", "task", "train"]
 
 
 def __getattr__(name):

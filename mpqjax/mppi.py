@@ -10,7 +10,9 @@ The planner keeps a mean action sequence ``mean[H, A]`` (its warm start). One it
 4. learned values q_i = Qhat(s_i, a_i) for i < H and the terminal q_H = Qhat(s_H, a_{H-1}):
    **the terminal action is the last planned action repeated**, so a horizon-H plan has H model
    steps, H costs and H+1 values, and with lambda = 1, Qhat = 0 it is plain H-step MPPI;
-5. score ``S_k = blended_q(c^k, q^k, gamma, lambda)`` (eq. 10, see ``mpqjax.blend``);
+5. score ``S_k = blended_q(c^k, q^k, gamma, lambda)`` (eq. 10, see ``mpqjax.blend``); with a
+   ``q_fn`` that returns an ``adaptive_lambda.QEstimate``, lambda is one per horizon step, from
+   the errors of the model and of Q along the current plan (``adaptive_lambda``);
 6. weights ``w = softmax(-(S - min S) / beta)``; mean update
    ``mean <- (1 - alpha) mean + alpha sum_k w_k a_k``.
 
@@ -38,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mpqjax import adaptive_lambda
 from mpqjax.blend import blended_q
 from mpqjax.validate import check_positive_ints, check_range
 
@@ -228,7 +231,8 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
       step_fn: ``(model, s, a) -> (s', c(s, a))``, or a ``Dynamics`` (its ``rollout`` is used).
       q_fn: ``(model, s, a) -> Qhat(s, a)``, or None for Qhat = 0 (plain MPC).
     Returns:
-      costs [H] = c_0..c_{H-1} and values [H+1] = q_0..q_H with q_H = Qhat(s_H, a_{H-1}).
+      costs [H] = c_0..c_{H-1} and values [H+1] = q_0..q_H with q_H = Qhat(s_H, a_{H-1}) (an
+      ``adaptive_lambda.QEstimate`` of [H+1] leaves where ``q_fn`` returns one).
     """
     if isinstance(step_fn, Dynamics):
         all_states, costs = step_fn.rollout(model, state, actions)
@@ -245,7 +249,7 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
     # All H + 1 Q evaluations as one batched call after the physics, not one per scan step.
     all_actions = jnp.concatenate([actions, actions[-1:]], axis=0)
     q = jax.vmap(q_fn, in_axes=(None, 0, 0))(model, all_states, all_actions)
-    return costs, q.astype(costs.dtype)
+    return costs, jax.tree.map(lambda x: x.astype(costs.dtype), q)
 
 
 def _score_particles(score: Callable[[jax.Array], jax.Array], actions: jax.Array,
@@ -310,7 +314,10 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
       model: the planner's (biased) model pytree.
       state: current state pytree.
       step_fn: ``(model, s, a) -> (s', c(s, a))``.
-      q_fn: ``(model, s, a) -> Qhat(s, a)`` or None (Qhat = 0).
+      q_fn: ``(model, s, a) -> Qhat(s, a)`` or None (Qhat = 0); or ``-> QEstimate`` (Q and its
+        and the model's error variances): then every particle blends with one λ per horizon
+        step, ``adaptive_lambda.lambdas`` of the errors along the current plan (the warm-start
+        mean rolled out), and ``params.lambda_`` is not used.
     Returns:
       action [A] = updated mean[0]; the shifted warm start for the next step; ``MPPIInfo``.
     """
@@ -332,11 +339,25 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
         state = jax.tree.map(lambda x: jax.lax.pcast(x, (config.particle_axis,), to="varying"),
                              state)
 
-    def score(actions):
+    adaptive = q_fn is not None and isinstance(
+        jax.eval_shape(q_fn, model, state, jnp.zeros((adim,), mppi_state.mean.dtype)),
+        adaptive_lambda.QEstimate)
+
+    def score(actions, lam):
         costs, q = rollout(model, state, actions, step_fn, q_fn)
-        return blended_q(costs, q, params.discount, params.lambda_)
+        if adaptive:
+            return blended_q(costs, q.q, params.discount, lam)
+        return blended_q(costs, q, params.discount, lam)
 
     def iteration(mean, k):
+        lam = params.lambda_
+        if adaptive:
+            # λ_i per horizon step from the errors along the current plan (the warm-start mean),
+            # shared by every particle: per-particle weights would let a particle hide its costs
+            # by visiting states where the model is believed wrong, so scores would not compare
+            _, est = rollout(model, state, jnp.clip(mean, params.action_low, params.action_high),
+                             step_fn, q_fn)
+            lam = adaptive_lambda.lambdas(est.log_var_q, est.log_var_m[:-1], params.discount)
         eps = jax.random.normal(k, (num, horizon, adim), mean.dtype) * std
         eps = filter_noise(eps, params.filter_coeffs)
         actions = jnp.clip(mean[None] + eps, params.action_low, params.action_high)
@@ -344,7 +365,7 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
             zero = jnp.clip(jnp.zeros((1, horizon, adim), mean.dtype),
                             params.action_low, params.action_high)
             actions = jnp.concatenate([actions, zero], axis=0)
-        scores = _score_particles(score, actions, config.particle_axis)
+        scores = _score_particles(lambda a: score(a, lam), actions, config.particle_axis)
         w = weights(scores, params.temperature)
         new_mean = ((1.0 - params.step_size) * mean
                     + params.step_size * jnp.tensordot(w, actions, axes=1))

@@ -21,6 +21,13 @@ With ``exact_targets=True`` the buffer keeps (s, a, c, s', warm start at s') ins
 minibatch target is recomputed as in Alg. 1 line 10, ``y = c + gamma min_phi Q^lam(s', .)``, by
 running the planner from each s' with the current Qhat and lambda (B times the planning cost).
 
+With ``lambda_rule="adaptive"`` (not in the paper: its closing question) there is no λ_t: Qhat
+is an ensemble of ``ensemble`` bootstrap heads and an error network learns, from the buffer's
+real transitions, Q's residual and the biased model's one-step error in value units
+(``mpqjax.model_error``; each real step also steps the biased model from the same (s, a) for
+it); the planner blends each particle with λ_i = σ_Q² / (σ_Q² + σ_M² + γ² V_{i+1}) per horizon
+step (``mpqjax.adaptive_lambda``). Until the buffer is first full, λ = 1 (the paper's start).
+
 ``make_train(env, config)`` returns a ``Trainer`` of pure functions; callers jit them. Static sizes
 live in ``TrainConfig``; every float lives in ``HParams`` (traced), so a sweep over lambda, bias, beta
 or the learning rate is one compile and can be vmapped, as can the training seed (``init``'s key).
@@ -40,13 +47,19 @@ from mpqjax.mjx_patch import import_mjx
 import_mjx()  # brax imports MJX: first our quiet import (no warp line on stdout)
 from brax.training.acme import running_statistics  # noqa: E402
 
+from mpqjax import adaptive_lambda
 from mpqjax import buffer as replay
 from mpqjax import evaluate as evaluation
+from mpqjax import model_error
 from mpqjax import mppi
+from mpqjax import q_ensemble
 from mpqjax import q_network
 from mpqjax import schedule
 from mpqjax import task as task_interface
 from mpqjax.validate import check_positive_ints, check_range
+
+
+LAMBDA_RULES = ("schedule", "adaptive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +81,10 @@ class TrainConfig:
         storing the planner's value (the practical modification).
       normalize_obs: Qhat's input standardised by running observation statistics (module
         docstring); off in the paper.
+      lambda_rule: "schedule" (the paper: λ_t from ``mpqjax.schedule``) or "adaptive" (λ per
+        particle and horizon step from the errors of Q and of the model, module docstring).
+      ensemble: E, Q-heads of a ``q_ensemble.QEnsemble`` (bootstrap-trained; the planner's Q is
+        their mean). 1 with the schedule is the paper's single network.
     """
 
     mppi: mppi.MPPIConfig
@@ -82,11 +99,19 @@ class TrainConfig:
     use_q: bool = True
     exact_targets: bool = False
     normalize_obs: bool = False
+    lambda_rule: str = "schedule"
+    ensemble: int = 1
 
     def __post_init__(self):
         check_positive_ints("TrainConfig", self, (
             "buffer_size", "batch_size", "updates_per_step", "total_steps", "eval_every",
-            "eval_episodes", "episode_length"))
+            "eval_episodes", "episode_length", "ensemble"))
+        if self.lambda_rule not in LAMBDA_RULES:
+            raise ValueError(f"TrainConfig.lambda_rule must be one of {LAMBDA_RULES}, got "
+                             f"{self.lambda_rule!r}")
+        if self.lambda_rule == "adaptive" and self.exact_targets:
+            raise ValueError("TrainConfig: the adaptive lambda_rule stores the planner's targets "
+                             "(the practical modification); exact_targets is not supported with it")
         if any((not isinstance(w, int)) or w < 1 for w in self.q_hidden):
             raise ValueError(f"TrainConfig.q_hidden must be positive integers, got {self.q_hidden}")
         if self.buffer_size < self.batch_size:
@@ -152,7 +177,9 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
 
 
 class Transition(NamedTuple):
-    """One buffer row. next_state / next_mean are None unless exact targets are on."""
+    """One buffer row. next_state / next_mean are None unless exact targets are on; the last four
+    (what the model-error targets need: s' and a' as the world went on, the biased model's ĉ
+    and ŝ' from the same (s, a)) are None unless the adaptive λ is on."""
 
     obs: jax.Array
     action: jax.Array
@@ -160,20 +187,28 @@ class Transition(NamedTuple):
     cost: jax.Array
     next_state: Any = None
     next_mean: Any = None
+    next_obs: Any = None
+    next_action: Any = None
+    model_cost: Any = None
+    model_next_obs: Any = None
 
 
 class Pending(NamedTuple):
-    """The last transition, waiting for V(s_{t+1}) to become its target."""
+    """The last transition, waiting for V(s_{t+1}) to become its target (and, with the adaptive
+    λ, the biased model's prediction from the same (s, a))."""
 
     obs: jax.Array
     action: jax.Array
     cost: jax.Array
     valid: jax.Array
+    model_cost: Any = None
+    model_next_obs: Any = None
 
 
 class TrainState(NamedTuple):
     """Everything a run carries between steps (one training seed). ``obs_stats``: Brax's
-    ``RunningStatisticsState`` of the observations with ``normalize_obs``, else None."""
+    ``RunningStatisticsState`` of the observations with ``normalize_obs``, else None; ``err``:
+    the error network's parameters and Adam state with the adaptive λ, else None."""
 
     key: jax.Array
     q: q_network.QTrainState
@@ -184,13 +219,15 @@ class TrainState(NamedTuple):
     episode_step: jax.Array
     step: jax.Array
     obs_stats: Any = None
+    err: Any = None
 
 
 class StepMetrics(NamedTuple):
     """Per-step diagnostics; ``train_block`` reports their mean and max over a block.
 
-    loss: Q regression loss; lambda_: lambda used; value: planner's V(s_t); ess: weights'
-    effective sample size; cost: c(s_t, a_t) in the true world; target_abs: max |y| of the
+    loss: Q regression loss; lambda_: lambda used (adaptive: the one-step inverse-variance
+    weight at (s_t, a_t), what λ_0 would be with a horizon of one); value: planner's V(s_t);
+    ess: weights' effective sample size; cost: c(s_t, a_t) in the true world; target_abs: max |y| of the
     minibatch; invalid: particles with a non-finite score; all_invalid: 1 if none was finite
     (the mean was kept and no target stored). In a block's max, ``cost`` is max |c|.
     """
@@ -253,8 +290,24 @@ class Trainer:
     config: TrainConfig
 
     @property
-    def network(self) -> q_network.QNetwork:
+    def adaptive(self) -> bool:
+        return self.config.lambda_rule == "adaptive" and self.config.use_q
+
+    @property
+    def heads(self) -> bool:
+        """Whether Qhat is a ``QEnsemble`` (E > 1, or the adaptive λ, which reads its spread)."""
+        return self.config.ensemble > 1 or self.adaptive
+
+    @property
+    def network(self) -> Any:
+        if self.heads:
+            return q_ensemble.QEnsemble(hidden=self.config.q_hidden,
+                                        ensemble=self.config.ensemble)
         return q_network.QNetwork(hidden=self.config.q_hidden)
+
+    @property
+    def error_network(self) -> model_error.ErrorNetwork:
+        return model_error.ErrorNetwork(hidden=self.config.q_hidden)
 
     # ----------------------------------------------------------------- pieces
     def models(self, hparams: HParams) -> tuple[Any, Any]:
@@ -281,13 +334,42 @@ class Trainer:
             return obs
         return running_statistics.normalize(obs, obs_stats)
 
+    def q_mean(self, q_params: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The planner's Qhat of (already normalised) obs [..., O], action [..., A] -> [...]."""
+        values = self.network.apply(q_params, obs, action)
+        return q_ensemble.mean(values) if self.heads else values
+
+    def planner_q(self, state: TrainState) -> Any:
+        """What ``q_fn`` plans with: Qhat's parameters, or with the adaptive λ (Qhat's, the error
+        network's, and whether the rule has started: once the buffer was full; until then λ = 1,
+        the paper's own start, while Q and the error network have seen too little)."""
+        if not self.adaptive:
+            return state.q.params
+        ready = state.buffer.size >= replay.capacity(state.buffer)
+        return (state.q.params, state.err.params, ready)
+
     def q_fn(self, q_params: Any, obs_stats: Any = None) -> Optional[mppi.QFn]:
-        """Qhat as the planner's ``(model, s, a) -> q``, or None for plain MPPI."""
+        """Qhat as the planner's ``(model, s, a) -> q``, or None for plain MPPI. With the adaptive
+        λ (``q_params`` from ``planner_q``) it returns an ``adaptive_lambda.QEstimate``."""
         if not self.config.use_q:
             return None
-        network, env = self.network, self.env
-        return lambda model, s, a: network.apply(
-            q_params, self.normalize(env.observe(model, s), obs_stats), a)
+        env = self.env
+        if not self.adaptive:
+            return lambda model, s, a: self.q_mean(
+                q_params, self.normalize(env.observe(model, s), obs_stats), a)
+        params, err_params, ready = q_params
+
+        def estimate(model, s, a):
+            x = self.normalize(env.observe(model, s), obs_stats)
+            values = self.network.apply(params, x, a)
+            log_res, log_m = model_error.log_variances(err_params, self.error_network, x, a)
+            # σ_Q² = the heads' variance + the residual's square (log 0 = -inf for one head)
+            log_q = jnp.logaddexp(jnp.log(jnp.var(values, axis=-1)), log_res)
+            # not started: Q not trusted at all (+inf), so λ = 1 exactly along every particle
+            return adaptive_lambda.QEstimate(q_ensemble.mean(values),
+                                             jnp.where(ready, log_q, jnp.inf),
+                                             jnp.where(ready, log_m, 0.0))
+        return estimate
 
     # ----------------------------------------------------------------- API
     def init(self, key: chex.PRNGKey, hparams: HParams) -> TrainState:
@@ -296,24 +378,34 @@ class Trainer:
         k_q, k_env, k_run = jax.random.split(key, 3)
         true_model, _ = self.models(hparams)
         env_state = env.reset(k_env, true_model)
-        q = q_network.init(k_q, self.network, env.obs_dim, env.action_dim, hparams.learning_rate)
+        init_q = q_ensemble.init if self.heads else q_network.init
+        q = init_q(k_q, self.network, env.obs_dim, env.action_dim, hparams.learning_rate)
         obs = env.observe(true_model, env_state)
         action = jnp.zeros((env.action_dim,), jnp.float32)
         zero = jnp.zeros((), jnp.float32)
+        err = None
+        pending = Pending(obs, action, zero, jnp.array(False))
         if cfg.exact_targets:
             example = Transition(obs, action, zero, zero, env_state,
                                  mppi.init(cfg.mppi).mean)
         else:
             example = Transition(obs, action, zero, zero)
+        if self.adaptive:
+            # its own key, folded from the Q key: the schedule's runs draw exactly as before
+            err = model_error.init(jax.random.fold_in(k_q, 1), self.error_network, env.obs_dim,
+                                   env.action_dim, hparams.learning_rate)
+            example = example._replace(next_obs=obs, next_action=action, model_cost=zero,
+                                       model_next_obs=obs)
+            pending = pending._replace(model_cost=zero, model_next_obs=obs)
         obs_stats = None
         if cfg.normalize_obs:
             obs_stats = running_statistics.init_state(
                 jax.ShapeDtypeStruct((env.obs_dim,), jnp.float32))
         return TrainState(
             key=k_run, q=q, buffer=replay.init(example, cfg.buffer_size), env_state=env_state,
-            plan_state=mppi.init(cfg.mppi), pending=Pending(obs, action, zero, jnp.array(False)),
+            plan_state=mppi.init(cfg.mppi), pending=pending,
             episode_step=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32),
-            obs_stats=obs_stats)
+            obs_stats=obs_stats, err=err)
 
     def train_step(self, state: TrainState, hparams: HParams) -> tuple[TrainState, StepMetrics]:
         """One real step: plan (biased model), store target, act (true world), update Qhat."""
@@ -326,11 +418,22 @@ class Trainer:
         obs_stats = state.obs_stats
         if obs_stats is not None:
             obs_stats = running_statistics.update(obs_stats, obs)
+        planner_q = self.planner_q(state)
         action, plan_state, info = mppi.plan(
             k_plan, cfg.mppi, params, state.plan_state, biased_model, state.env_state,
-            mppi.planner_dynamics(env), self.q_fn(state.q.params, obs_stats))
+            mppi.planner_dynamics(env), self.q_fn(planner_q, obs_stats))
         next_env_state, cost = env.step(true_model, state.env_state, action)
         done = state.episode_step + 1 >= cfg.episode_length
+        pending = Pending(obs, action, cost, jnp.logical_not(done))
+        if self.adaptive:
+            # the biased model's step from the same (s, a): its one-step error, once s' and a'
+            # are known (next step), is the model-error network's target
+            model_next, model_cost = env.step(biased_model, state.env_state, action)
+            pending = pending._replace(model_cost=model_cost,
+                                       model_next_obs=env.observe(biased_model, model_next))
+            estimate = self.q_fn(planner_q, obs_stats)(biased_model, state.env_state, action)
+            lam = jax.nn.sigmoid(estimate.log_var_q - estimate.log_var_m)
+            lam = jnp.where(jnp.isnan(lam), 1.0, lam)
 
         buffer = state.buffer
         if cfg.use_q and cfg.exact_targets:
@@ -339,15 +442,18 @@ class Trainer:
         elif cfg.use_q:
             p = state.pending
             target = p.cost + hparams.discount * info.value
+            row = Transition(p.obs, p.action, target, p.cost)
+            if self.adaptive:
+                row = row._replace(next_obs=obs, next_action=action, model_cost=p.model_cost,
+                                   model_next_obs=p.model_next_obs)
             # A non-finite value (every particle invalid) never becomes a target.
-            buffer = replay.add(buffer, Transition(p.obs, p.action, target, p.cost),
-                                p.valid & jnp.isfinite(target))
+            buffer = replay.add(buffer, row, p.valid & jnp.isfinite(target))
 
-        q_state = state.q
+        q_state, err_state = state.q, state.err
         loss = target_abs = jnp.zeros((), jnp.float32)
         if cfg.use_q:
-            q_state, loss, target_abs = self._update_q(k_update, q_state, buffer, hparams, lam,
-                                                       obs_stats)
+            (q_state, err_state), loss, target_abs = self._update_q(
+                k_update, (q_state, err_state), buffer, hparams, lam, obs_stats)
 
         # Time limit: start a new episode from a random state with a fresh warm start.
         reset_state = env.reset(k_reset, true_model)
@@ -356,17 +462,21 @@ class Trainer:
             key=key, q=q_state, buffer=buffer,
             env_state=select(reset_state, next_env_state),
             plan_state=select(mppi.init(cfg.mppi), plan_state),
-            pending=Pending(obs, action, cost, jnp.logical_not(done)),
+            pending=pending,
             episode_step=jnp.where(done, 0, state.episode_step + 1),
-            step=state.step + 1, obs_stats=obs_stats)
+            step=state.step + 1, obs_stats=obs_stats, err=err_state)
         return new_state, StepMetrics(loss, lam, info.value, info.ess, cost, target_abs,
                                       info.invalid.astype(jnp.float32),
                                       info.all_invalid.astype(jnp.float32))
 
-    def _update_q(self, key, q_state, buffer, hparams, lam, obs_stats=None):
+    def _update_q(self, key, states, buffer, hparams, lam, obs_stats=None):
+        """``updates_per_step`` Adam steps of Qhat (and, with the adaptive λ, of the error
+        network on the same minibatches) once the buffer holds a batch. states: (Qhat's,
+        the error network's or None)."""
         cfg = self.config
 
-        def one_update(q, k):
+        def one_update(carry, k):
+            q, err = carry
             k_sample, k_target = jax.random.split(k)
             batch = replay.sample(k_sample, buffer, cfg.batch_size)
             target = batch.target
@@ -374,17 +484,31 @@ class Trainer:
                 target = batch.cost + hparams.discount * self._planned_values(
                     k_target, q.params, batch.next_state, batch.next_mean, hparams, lam,
                     obs_stats)
-            q, loss = q_network.update(q, self.network, self.normalize(batch.obs, obs_stats),
-                                       batch.action, target)
-            return q, (loss, jnp.max(jnp.abs(target)))
+            x = self.normalize(batch.obs, obs_stats)
+            if self.heads:
+                # the bootstrap masks' key is folded from the target key: E = 1 with the
+                # schedule never reaches here, so its draws are as before
+                mask = q_ensemble.bootstrap_mask(jax.random.fold_in(k_target, 1), cfg.ensemble,
+                                                 cfg.batch_size)
+                q_new, loss = q_ensemble.update(q, self.network, x, batch.action, target, mask)
+            else:
+                q_new, loss = q_network.update(q, self.network, x, batch.action, target)
+            if self.adaptive:
+                err_target = model_error.targets(
+                    lambda o, a: self.q_mean(q.params, o, a), target, batch.cost,
+                    batch.model_cost, x, batch.action, self.normalize(batch.next_obs, obs_stats),
+                    batch.next_action, self.normalize(batch.model_next_obs, obs_stats),
+                    hparams.discount)
+                err, _ = model_error.update(err, self.error_network, x, batch.action, err_target)
+            return (q_new, err), (loss, jnp.max(jnp.abs(target)))
 
-        def run(q):
-            q, (losses, targets) = jax.lax.scan(one_update, q,
-                                                jax.random.split(key, cfg.updates_per_step))
-            return q, jnp.mean(losses), jnp.max(targets)
+        def run(carry):
+            carry, (losses, targets) = jax.lax.scan(one_update, carry,
+                                                    jax.random.split(key, cfg.updates_per_step))
+            return carry, jnp.mean(losses), jnp.max(targets)
 
         zero = jnp.zeros((), jnp.float32)
-        return jax.lax.cond(buffer.size >= cfg.batch_size, run, lambda q: (q, zero, zero), q_state)
+        return jax.lax.cond(buffer.size >= cfg.batch_size, run, lambda c: (c, zero, zero), states)
 
     def _planned_values(self, key, q_params, states, means, hparams, lam, obs_stats=None):
         """V(s') by planning from each state of a batch (Alg. 1 line 10). Returns [B]."""
@@ -403,7 +527,9 @@ class Trainer:
     def evaluate(self, key: chex.PRNGKey, q_params: Any, lambda_: jax.Array, hparams: HParams,
                  starts: Any, obs_stats: Any = None) -> evaluation.EvalResult:
         """Validation episodes (reward [E], success [E], ess [E]) from the fixed starts, planning
-        on the biased model with lambda (and the observation statistics) frozen. (MPPI-true is
+        on the biased model with lambda (and the observation statistics) frozen. ``q_params``:
+        ``planner_q(state)`` (Qhat's parameters; with the adaptive λ, also the error network's).
+        (MPPI-true is
         this with ``hparams.bias = 0``: the biased model is then the true one.)"""
         true_model, biased_model = self.models(hparams)
         result = evaluation.run_episodes(
@@ -439,8 +565,10 @@ class Trainer:
         # The validation key comes from the run's stream but does not advance it, so a run's
         # training trajectory does not depend on how often it is validated.
         lam = self.lambda_at(state.step, hparams)
-        result = self.evaluate(jax.random.fold_in(state.key, 1), state.q.params, lam, hparams,
-                               starts, state.obs_stats)
+        result = self.evaluate(jax.random.fold_in(state.key, 1), self.planner_q(state), lam,
+                               hparams, starts, state.obs_stats)
+        if self.adaptive:  # no λ_t: the block's mean one-step λ at the states it visited
+            lam = jnp.where(state.step > 0, train_mean.lambda_, 1.0)
         return state, BlockMetrics(train_mean, train_max, result.reward, result.success, lam,
                                    result.ess, state.step)
 

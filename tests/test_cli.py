@@ -74,6 +74,9 @@ def test_help_explains_every_flag():
     (["--particles", "3000000"], "GiB for validation"),
     (["--eval-episodes", "1000000", "--particles", "3000"], "overflows the program's int32"),
     (["--buffer-size", "3000000000"], "overflows the program's int32"),
+    (["--lambda-rule", "adaptive", "--exact-targets"], "does not combine with --exact-targets"),
+    (["--ensemble", "0"], "--ensemble must be >= 1"),
+    (["--lambda-rule", "steve"], "invalid choice: 'steve'"),
 ])
 def test_bad_input_is_one_line_exit_2(args, words, tmp_path, monkeypatch, capsys):
     """run.py's main in this process (a new Python per case costs 6-10 s of imports): every

@@ -85,6 +85,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--normalize-obs", action="store_true",
                    help="standardise the Q-network's input by the running mean and std of the "
                         "true world's observations (Brax running_statistics; not in the paper)")
+    p.add_argument("--lambda-rule", choices=("schedule", "adaptive"), default="schedule",
+                   help="schedule: the paper's λ_t from --lambda to --lambda-final; adaptive (not "
+                        "in the paper): λ per particle and horizon step from the learned errors "
+                        "of Q and of the biased model, by inverse variance (mpqjax.adaptive_lambda;"
+                        " --lambda and --lambda-final are then not used) [schedule]")
+    p.add_argument("--ensemble", type=int, default=None,
+                   help="Q-heads of a bootstrap ensemble, the planner's Q their mean [1; 5 with "
+                        "--lambda-rule adaptive, which reads their spread]")
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
                         "(slow) instead of storing the planner's value (the paper's practical variant)")
@@ -183,6 +191,9 @@ def check_given(args) -> None:
         value = getattr(args, name, None)
         if value is not None and not value > 0:
             raise UsageError(f"--{name} must be > 0, got {value}")
+    if args.lambda_rule == "adaptive" and args.exact_targets:
+        raise UsageError("--lambda-rule adaptive stores the planner's targets; it does not "
+                         "combine with --exact-targets")
     known = task_defaults.of(args.env)  # a built-in task's defaults, as plain data
     if known is not None:
         d, _ = known
@@ -231,7 +242,7 @@ def settings_namespace(**settings) -> argparse.Namespace:
 
 SIZES = ("steps", "seeds", "eval_every", "eval_episodes", "episode_length", "horizon",
          "particles", "iterations", "batch_size", "buffer_size", "updates_per_step",
-         "ppo_steps", "ppo_eval_every")
+         "ppo_steps", "ppo_eval_every", "ensemble")
 FLOATS = ("lambda_0", "lambda_final", "discount", "variance", "temperature", "lr", "bias")
 
 
@@ -265,6 +276,7 @@ def resolve(args, env, grid=None) -> None:
     args.bias = pick(args.bias, d.bias)
     args.batch_size = pick(args.batch_size, d.batch_size)
     args.buffer_size = pick(args.buffer_size, d.buffer_size)
+    args.ensemble = pick(args.ensemble, 5 if args.lambda_rule == "adaptive" else 1)
     args.ppo_preset = pick(getattr(args, "ppo_preset", None), d.ppo_preset)
     ppo_steps, ppo_every = d.ppo_steps, d.ppo_eval_every
     if args.ppo_preset != d.ppo_preset:  # another preset than the task's: its own budget

@@ -143,7 +143,7 @@ def setup(session: Session) -> None:
         updates_per_step=args.updates_per_step, total_steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         episode_length=args.episode_length, exact_targets=args.exact_targets,
-        normalize_obs=args.normalize_obs)
+        normalize_obs=args.normalize_obs, lambda_rule=args.lambda_rule, ensemble=args.ensemble)
     s.seeds = list(range(args.seed, args.seed + args.seeds))
     per_point = [hparams(args, env, p) for p in s.grid]
     # trajectory i = (grid point i // S, seed i % S)

@@ -51,6 +51,10 @@ def load(folder: str, row: int = 0) -> SavedRun:
             raise UsageError(f"{path}: no such file (a finished run folder, made since runs keep "
                              "their learned Q in q_final.msgpack)")
     config = json.load(open(paths[0]))["config"]
+    if config.get("lambda_rule", "schedule") != "schedule" or config.get("ensemble", 1) != 1:
+        raise UsageError(f"{folder}: a run with --lambda-rule {config.get('lambda_rule')} and "
+                         f"--ensemble {config.get('ensemble')} keeps a Q ensemble; this reads the "
+                         "single-network runs of the paper's λ schedule")
     saved = checkpoint.load_q(paths[1])
     if not 0 <= row < len(saved["rows"]):
         raise UsageError(f"--row {row}: the run kept {len(saved['rows'])} trajectories")

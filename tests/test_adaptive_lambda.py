@@ -1,0 +1,176 @@
+"""The state-adaptive λ: the inverse-variance recursion against a NumPy brute force, its limits and
+scale invariance, the planner with a QEstimate, the model-error targets, and a tiny run."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpqjax import adaptive_lambda, evaluate, model_error, mppi, train
+from toy_env import PointMass
+
+
+def _blend_variance(lam, vq, vm, g):
+    """Var Q^λ_0 for given λ [T] (independent errors): V_i = λ_i² (vm_i + γ² V_{i+1})
+    + (1 - λ_i)² vq_i, V_T = vq_T."""
+    v = vq[-1]
+    for i in reversed(range(len(vm))):
+        v = lam[i] ** 2 * (vm[i] + g * g * v) + (1 - lam[i]) ** 2 * vq[i]
+    return v
+
+
+def _numpy_lambdas(vq, vm, g):
+    lam, v = np.zeros(len(vm)), vq[-1]
+    for i in reversed(range(len(vm))):
+        m = vm[i] + g * g * v
+        lam[i] = vq[i] / (vq[i] + m) if vq[i] + m > 0 else 1.0
+        v = vq[i] * m / (vq[i] + m) if vq[i] + m > 0 else 0.0
+    return lam
+
+
+# in variances (the library takes their logs: log 0 = -inf is an exact estimate)
+lambdas = jax.jit(lambda vq, vm, g: adaptive_lambda.lambdas(jnp.log(vq), jnp.log(vm), g))
+
+
+def test_lambdas_match_numpy_and_minimise_the_blends_variance():
+    rng = np.random.default_rng(0)
+    for T, g in ((1, 0.99), (6, 0.9), (20, 0.99)):
+        vq = rng.lognormal(0, 2, T + 1)
+        vm = rng.lognormal(0, 2, T)
+        got = np.asarray(lambdas(jnp.asarray(vq, jnp.float32), jnp.asarray(vm, jnp.float32), g))
+        np.testing.assert_allclose(got, _numpy_lambdas(vq, vm, g), rtol=2e-5)
+        assert np.all((got >= 0) & (got <= 1))
+        best = _blend_variance(got.astype(np.float64), vq, vm, g)
+        for _ in range(200):  # every other λ (nearby or anywhere in [0, 1]^T) does no better
+            other = np.clip(got + rng.normal(0, 0.05, T), 0, 1) if _ % 2 else rng.uniform(0, 1, T)
+            assert _blend_variance(other, vq, vm, g) >= best * (1 - 1e-5)
+
+
+def test_limits_and_scale_invariance():
+    vq = jnp.array([1.0, 4.0, 0.5, 2.0])
+    vm = jnp.array([0.3, 2.0, 1.0])
+    # a perfect model and an exact terminal value: MPC with it (λ = 1); a perfect model alone
+    # still carries the terminal Q's error, discounted, so λ < 1 and growing towards the start
+    np.testing.assert_array_equal(lambdas(vq.at[-1].set(0.0), jnp.zeros(3), 0.99), 1.0)
+    no_model_error = np.asarray(lambdas(vq, jnp.zeros(3), 0.99))
+    assert np.all(no_model_error < 1.0) and no_model_error[0] > no_model_error[-1] * 0.5
+    lam0 = np.asarray(lambdas(jnp.zeros(4), vm, 0.99))  # a perfect Q: greedy in Q
+    np.testing.assert_array_equal(lam0, 0.0)
+    np.testing.assert_array_equal(lambdas(jnp.zeros(4), jnp.zeros(3), 0.99), 1.0)
+    base = np.asarray(lambdas(vq, vm, 0.99))
+    for k in (1e-3, 7.0, 1e4):  # costs x k: variances x k², λ unchanged
+        np.testing.assert_allclose(lambdas(vq * k * k, vm * k * k, 0.99), base, rtol=1e-5)
+    # more model error, less trust in the model at that step
+    more = np.asarray(lambdas(vq, vm.at[1].mul(10.0), 0.99))
+    assert more[1] < base[1]
+    # magnitudes float32 variances could not hold, and Q not trusted at all (+inf): λ = 1
+    logs = jax.jit(adaptive_lambda.lambdas)
+    big = np.asarray(logs(jnp.log(vq) + 200.0, jnp.log(vm) + 200.0, 0.99))
+    np.testing.assert_allclose(big, base, rtol=1e-5)
+    np.testing.assert_array_equal(logs(jnp.full(4, jnp.inf), jnp.log(vm), 0.99), 1.0)
+    np.testing.assert_array_equal(logs(jnp.full(4, jnp.inf), jnp.zeros(3), 0.0), 1.0)
+
+
+def _toy_dynamics(model, s, a):
+    return s + model * a, jnp.sum(s ** 2) + 0.1 * jnp.sum(a ** 2)
+
+
+def test_plan_with_a_q_estimate():
+    """A QEstimate with no error anywhere plans as λ = 1 (MPC with the terminal Q); with an exact
+    Q and a wrong model, as λ = 0 (greedy in Q); scores use the estimate's Q."""
+    cfg = mppi.MPPIConfig(horizon=5, num_particles=16, action_dim=1)
+    params = mppi.make_params(1, lambda_=1.0, discount=0.9, temperature=0.5)
+    plan = jax.jit(mppi.plan, static_argnums=(1, 6, 7))
+    key, s0, state = jax.random.PRNGKey(0), jnp.array([1.5]), mppi.init(cfg)
+    q = lambda m, s, a: 3.0 * jnp.sum(s ** 2)  # noqa: E731
+    est = lambda vq, vm: lambda m, s, a: adaptive_lambda.QEstimate(  # noqa: E731
+        q(m, s, a), jnp.log(jnp.float32(vq)), jnp.log(jnp.float32(vm)))
+    a1, _, i1 = plan(key, cfg, params, state, jnp.float32(0.5), s0, _toy_dynamics, q)
+    a2, _, i2 = plan(key, cfg, params, state, jnp.float32(0.5), s0, _toy_dynamics, est(0.0, 0.0))
+    np.testing.assert_allclose(a2, a1, rtol=1e-5)
+    np.testing.assert_allclose(i2.value, i1.value, rtol=1e-5)
+    greedy = params._replace(lambda_=jnp.float32(0.0))
+    a0, _, i0 = plan(key, cfg, greedy, state, jnp.float32(0.5), s0, _toy_dynamics, q)
+    a3, _, i3 = plan(key, cfg, params, state, jnp.float32(0.5), s0, _toy_dynamics, est(0.0, 1.0))
+    np.testing.assert_allclose(i3.value, i0.value, rtol=1e-5)  # the model not trusted: greedy
+    np.testing.assert_allclose(a3, a0, rtol=1e-5)
+
+
+def test_model_error_targets_by_hand():
+    q_mean = lambda o, a: jnp.sum(o, axis=-1) + 2.0 * a[..., 0]  # noqa: E731
+    obs = jnp.array([[1.0, 0.0], [0.0, 0.0]])
+    act = jnp.array([[0.5], [0.0]])
+    nxt = jnp.array([[2.0, 0.0], [1.0, 1.0]])
+    model_nxt = jnp.array([[2.0, 0.0], [1.0, 2.0]])  # row 0: the model is right
+    nact = jnp.array([[0.0], [1.0]])
+    target = jnp.array([3.0, -1.0])
+    cost = jnp.array([1.0, 1.0])
+    model_cost = jnp.array([1.0, 1.5])
+    got = model_error.targets(q_mean, target, cost, model_cost, obs, act, nxt, nact, model_nxt,
+                              0.9)
+    floor = 1e-4 * 2.0
+    e_q = np.abs(np.array([3.0 - 2.0, -1.0 - 0.0]))
+    e_m = np.abs(np.array([0.0, 0.5 + 0.9 * (5.0 - 4.0)]))
+    np.testing.assert_allclose(got, np.log(np.stack([e_q, e_m], -1) + floor), rtol=1e-5,
+                               atol=1e-6)
+    # the floor scales with the values: the same targets x 10 are the same logs + log 10
+    got10 = model_error.targets(lambda o, a: 10 * q_mean(o, a), 10 * target, 10 * cost,
+                                10 * model_cost, obs, act, nxt, nact, model_nxt, 0.9)
+    np.testing.assert_allclose(got10, got + np.log(10.0), rtol=1e-5, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def adaptive_run():
+    env = PointMass()
+    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=3, num_particles=16), buffer_size=40,
+                            batch_size=8, total_steps=60, eval_every=30, eval_episodes=3,
+                            episode_length=20, lambda_rule="adaptive", ensemble=3)
+    trainer = train.make_train(env, cfg)
+    hp = train.make_hparams(lambda_0=1.0, lambda_final=1.0, discount=0.9, temperature=0.05,
+                            variance=0.5, bias=-0.5)
+    starts = evaluate.validation_starts(env, cfg.eval_episodes)
+    return env, trainer, hp, starts, jax.jit(trainer.train_step), jax.jit(trainer.train_block)
+
+
+def test_a_tiny_adaptive_run(adaptive_run):
+    """The buffer keeps the model's one-step prediction of each real transition; λ is 1 until the
+    buffer is full, then the rule's; the heads and the error network learn; a sweep of the run's
+    floats compiles nothing more."""
+    env, trainer, hp, starts, step, block = adaptive_run
+    s = trainer.init(jax.random.PRNGKey(0), hp)
+    assert s.err is not None and jax.tree.leaves(s.q.params)[0].shape[0] == 3  # 3 heads
+    true_model, biased = trainer.models(hp)
+    s0 = s
+    s, m = step(s, hp)
+    want_next, want_cost = env.step(biased, s0.env_state, m_action := s.pending.action)
+    np.testing.assert_allclose(s.pending.model_cost, want_cost, rtol=1e-6)
+    np.testing.assert_allclose(s.pending.model_next_obs, env.observe(biased, want_next), rtol=1e-6)
+    assert m_action.shape == (1,)
+    lams, full = [], []
+    for _ in range(50):
+        full.append(int(s.buffer.size) == 40)  # before the step: what the planner sees
+        s, m = step(s, hp)
+        lams.append(float(m.lambda_))
+        for leaf in jax.tree.leaves((s.q.params, s.err.params)):
+            assert bool(jnp.all(jnp.isfinite(leaf)))
+    first = int(np.argmax(np.array(lams) < 1.0))  # λ = 1 until the buffer is full
+    assert 30 < first == full.index(True) and all(0.0 < x < 1.0 for x in lams[first:])
+    row = s.buffer.data
+    np.testing.assert_allclose(row.next_obs[0], row.obs[1], atol=1e-6)  # s' is the next row's s
+    state, b1 = block(trainer.init(jax.random.PRNGKey(1), hp), hp, starts, jnp.bool_(True))
+    n = block._cache_size()
+    other = hp._replace(discount=jnp.float32(0.8), learning_rate=jnp.float32(3e-4))
+    _, b2 = block(state, other, starts, jnp.bool_(True))
+    assert block._cache_size() == n == 1
+    assert b2.eval_reward.shape == (3,) and bool(jnp.all(jnp.isfinite(b2.eval_reward)))
+    assert 0.0 < float(b2.eval_lambda) <= 1.0
+
+
+def test_config_checks():
+    with pytest.raises(ValueError, match="lambda_rule"):
+        train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=4), lambda_rule="nope")
+    with pytest.raises(ValueError, match="exact_targets"):
+        train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=4),
+                          lambda_rule="adaptive", exact_targets=True)
+    with pytest.raises(ValueError, match="ensemble"):
+        train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=4), ensemble=0)
