@@ -9,6 +9,7 @@ A rendered table sits between two markers that name its source:
     <!-- render: hk results/horizon-particles-s0.04 -->       Fig. 2g's grid
     <!-- render: run results/pen-k32-h16-24k -->              a run.py folder's methods
     <!-- render: weights results/peg-screen-s0.16-weights -->   experiments/weights.py's files
+    <!-- render: bench planner-step -->                      a benchmark JSON (``BENCH``)
     ...the table...
     <!-- /render -->
 
@@ -43,10 +44,50 @@ def pages() -> list[str]:
     return found
 
 
+# Benchmark tables: the JSON files a benchmark script wrote (results/benchmarks/; their rows in
+# order) and each column's header and cell, ``{expression:format}`` over one of its rows (the
+# row's fields as names)
+BENCH = {
+    "small-linalg": (("results/benchmarks/task_step-small-linalg-shared.json",
+                      "results/benchmarks/task_step-pen-small-linalg-shared.json"), [
+        ("planning batch", "{env}, K = {particles}, H = {horizon}, {substeps} substep{'s' if substeps > 1 else ''}"),
+        ("rewritten", "{mjx_ms:.1f} ms"),
+        ("MJX's own", "{mjx_stock_ms:.1f} ms"),
+        ("ratio", "{mjx_over_mjx_stock:.2f}x"),
+        ("compile (rewritten / own)", "{mjx_compile_s:.1f} / {mjx_stock_compile_s:.1f} s"),
+    ]),
+    "planner-step": (("results/benchmarks/planner_step-small-linalg.json",), [
+        ("seeds", "{seeds}"),
+        ("bare MJX rollout (one / split)", "{mjx_rollout_ms:.2f} / {mjx_rollout_split_ms:.2f} ms"),
+        ("MPPI step, no Q (one)", "{mppi_ms:.2f} ms"),
+        ("MPQ(λ) step (one / split)", "{mpq_ms:.2f} / {mpq_split_ms:.2f} ms"),
+        ("MPQ / rollout (one / split)", "{mpq_over_rollout:.2f}x / {mpq_split_over_rollout_split:.2f}x"),
+        ("MJX's own: rollout / MPQ step", "{mjx_rollout_stock_ms:.2f} / {mpq_stock_ms:.2f} ms"),
+        ("C `mujoco.rollout` 1 thread / 2 threads", "{c_rollout_1t_ms:.2f} / {c_rollout_2t_ms:.2f} ms"),
+    ]),
+}
+CELL = re.compile(r"\{([^{}:]+)(?::([^{}]*))?\}")
+
+
+def bench_markdown(name: str) -> str:
+    """The benchmark table ``BENCH[name]`` from its JSON file's rows."""
+    import json
+    paths, columns = BENCH[name]
+    rows = [r for path in paths for r in json.load(open(os.path.join(ROOT, path)))["rows"]]
+    cell = lambda template, row: CELL.sub(  # noqa: E731
+        lambda m: format(eval(m.group(1), {}, dict(row)), m.group(2) or ""), template)
+    lines = ["| " + " | ".join(h for h, _ in columns) + " |",
+             "|" + " --- |" * len(columns)]
+    lines += ["| " + " | ".join(cell(t, row) for _, t in columns) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
 def render(kind: str, source: str, options: str) -> str:
     """The Markdown of one marked table."""
     if kind == "weights":
         return weights_markdown(os.path.join(ROOT, source))
+    if kind == "bench":
+        return bench_markdown(source)
     results, rows = figure_report.load_run(os.path.join(ROOT, source))
     opts = dict(re.findall(r"--(\w+) (\S+)", options))
     if kind == "table":
@@ -58,7 +99,7 @@ def render(kind: str, source: str, options: str) -> str:
         return figure_report.hk_markdown(results)
     if kind == "run":
         return run_markdown(results)
-    raise ValueError(f"unknown render kind {kind!r} (table, hk, run, weights)")
+    raise ValueError(f"unknown render kind {kind!r} (table, hk, run, weights, bench)")
 
 
 def weights_markdown(folder: str) -> str:
