@@ -115,6 +115,25 @@ PANELS = {p.name: p for p in [
 ]}
 
 
+# Beyond the paper (its closing question): the state-adaptive λ (--lambda-rule adaptive, no
+# constant to tune) against the paper's decay, each horizon's best hand-picked decay (the best
+# final reward of Fig. 2d / 2e at the paper's protocol: λF 0.75 at H = 64, 0.65 at H = 32) and
+# Fig. 2a's best fixed λ (0.5), on the same 30 starts. The adaptive programs run MPQ(λ) alone:
+# their MPPI baselines are their horizon's.
+ADAPTIVE = GridPoint("adaptive λ", 1.0, 1.0, -0.5)  # λ0, λF unused by the rule
+PANELS["adaptive-lambda"] = Panel(
+    "adaptive-lambda", "beyond the paper (sec. 6)", "O2",
+    "one untuned state-adaptive λ is at or above the best hand-tuned decay at H = 64 and "
+    "H = 32, and faster early than a fixed λ",
+    "cartpole",
+    (_cartpole("h64", 64, [decay(0.75), fixed(0.5)]),
+     Program("h64-adaptive", dict(env="cartpole", horizon=64, lambda_rule="adaptive"),
+             (ADAPTIVE,), methods=("mpq",)),
+     _cartpole("h32", 32, [decay(0.75), decay(0.65), fixed(0.5)]),
+     Program("h32-adaptive", dict(env="cartpole", horizon=32, lambda_rule="adaptive"),
+             (ADAPTIVE,), methods=("mpq",))))
+
+
 # Fig. 3c-d's screening (peg-fidelity): the earlier task, the authors', and each of the earlier
 # choices alone, at 24k steps (figures.py peg-screen --scale 0.32) with λ on the paper's 75k
 # schedule cut there: 1 / (1 + (1 / 0.85 - 1) sqrt(24 / 75)) = 0.9092. Every program counts
