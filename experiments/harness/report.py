@@ -206,7 +206,10 @@ def draw_curves(ax, curves, baselines, *, steps, ylabel, success=False):
     ax.set_ylabel(ylabel)
     if success:
         ax.set_ylim(-0.03, 1.03)
-    else:
+    elif max((len(x) for x, _, _ in drawn), default=0) > 8:
+        # only on long curves: with a few validations (a reduced-scale run, whose points are
+        # marked and drawn unclipped) the step-0 value is often far below the rest, a real
+        # point rather than one seed's collapse
         _mark_off_scale(ax, drawn, [ln.get_ydata()[0] for ln in ax.get_lines()
                                     if ln.get_linestyle() == "--"])
     ax.grid(alpha=0.3)
@@ -262,6 +265,8 @@ def _run_panel(ax, results, rows, args, success):
         g = methods[m].get("grid", {})
         label = (f"MPQ(λ), λ {g.get('lambda_0', args.lambda_0):g}→{g.get('lambda_final', args.lambda_final):g}"
                  if m == "mpq" else methods[m]["label"])
+        if m == "mpq" and getattr(args, "lambda_rule", "schedule") == "adaptive":
+            label = "MPQ(λ), adaptive λ"
         curves.append((np.array(methods[m]["curve_steps"]), seed_curves(rows, m, key)[1],
                        "tab:blue" if m == "mpq" else f"C{i}", label))
     baselines = [(r, *DASHED[m.split(":")[0]]) for m, r in methods.items()
