@@ -213,8 +213,12 @@ def draw_curves(ax, curves, baselines, *, steps, ylabel, success=False):
         _mark_off_scale(ax, drawn, [ln.get_ydata()[0] for ln in ax.get_lines()
                                     if ln.get_linestyle() == "--"])
     ax.grid(alpha=0.3)
-    many = len(curves) > 5
-    ax.legend(loc="lower right", fontsize=7.5 if many else 9, ncol=2 if many else 1)
+    entries = len(curves) + len(baselines)
+    if entries > 10:  # a legend that would cover the curves goes below the axes
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7.5, ncol=3)
+    else:
+        many = len(curves) > 5
+        ax.legend(loc="lower right", fontsize=7.5 if many else 9, ncol=2 if many else 1)
 
 
 def off_scale_bottom(values):
