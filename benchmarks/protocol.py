@@ -29,6 +29,7 @@ devices); with ``--physics c``, ``c``: C MuJoCo through one host callback per pl
     python benchmarks/protocol.py --seeds 3 --particles 30 60 120 240 480 --horizon 32
     python benchmarks/protocol.py --seeds 3 --particles 60 --horizon 16 32 64
     python benchmarks/protocol.py --env peg --seeds 3 --physics mjx c    # the paper's K, H per task
+    python benchmarks/protocol.py --seeds 3 --physics mjx --devices 1 --lambda-rules schedule adaptive
 """
 
 from __future__ import annotations
@@ -58,6 +59,12 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=None,
                    help="also time the particles split over this many devices (CPU: cores "
                         "made devices) [default: all cores]; 1 = one device only")
+    p.add_argument("--lambda-rules", nargs="+", default=["schedule"],
+                   choices=["schedule", "adaptive"],
+                   help="λ rules to time, each variant with each (adaptive: an --ensemble of "
+                        "Q-heads, the error network and the biased model's extra step per real "
+                        "step; its variants are named <variant>_adaptive)")
+    p.add_argument("--ensemble", type=int, default=5, help="Q-heads with --lambda-rules adaptive")
     p.add_argument("--no-validation", action="store_true", help="skip timing validations")
     p.add_argument("--out", default="results/benchmarks/protocol.json", help="JSON output")
     args = p.parse_args(argv)
@@ -66,7 +73,7 @@ def main(argv=None):
         print(f"protocol.py: error: {envs.unknown_message(args.env)}", file=sys.stderr)
         return 2
     sizes = (args.seeds + (args.particles or []) + (args.horizon or [])
-             + [args.scan_steps, args.repeats])
+             + [args.scan_steps, args.repeats, args.ensemble])
     if min(sizes + [args.devices or 1]) < 1:
         print("protocol.py: error: sizes must be >= 1", file=sys.stderr)
         return 2
@@ -81,12 +88,14 @@ def main(argv=None):
     d = envs.make(args.env).defaults
     args.particles = args.particles or [d.particles]
     args.horizon = args.horizon or [d.horizon]
-    variants = {}  # name: (env, particle axis, wrap)
-    if "mjx" in args.physics:
-        for name, (axis, wrap) in splits.items():
-            variants[name] = (envs.make(args.env), axis, wrap)
-    if "c" in args.physics and "c" in envs.make(args.env).physics_backends:
-        variants["c"] = (envs.make(args.env, physics="c"), None, lambda f: f)
+    variants = {}  # name: (env, particle axis, wrap, λ rule)
+    for rule in args.lambda_rules:
+        tag = "" if rule == "schedule" else "_" + rule
+        if "mjx" in args.physics:
+            for name, (axis, wrap) in splits.items():
+                variants[name + tag] = (envs.make(args.env), axis, wrap, rule)
+        if "c" in args.physics and "c" in envs.make(args.env).physics_backends:
+            variants["c" + tag] = (envs.make(args.env, physics="c"), None, lambda f: f, rule)
     env = envs.make(args.env)
     hp = train.make_hparams(lambda_0=d.lambda_0, lambda_final=d.lambda_final,
                             discount=d.discount, temperature=d.temperature, variance=d.variance,
@@ -100,13 +109,14 @@ def main(argv=None):
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
                 progs, evals = {}, {}
-                for name, (v_env, axis, wrap) in variants.items():
+                for name, (v_env, axis, wrap, rule) in variants.items():
                     cfg = train.TrainConfig(
                         mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
                                              action_dim=env.action_dim),
                         buffer_size=d.buffer_size, batch_size=d.batch_size,
                         total_steps=d.total_steps, eval_every=d.eval_every,
-                        eval_episodes=args.eval_episodes, episode_length=env.episode_length)
+                        eval_episodes=args.eval_episodes, episode_length=env.episode_length,
+                        lambda_rule=rule, ensemble=args.ensemble if rule == "adaptive" else 1)
                     trainer = train.make_train(v_env, cfg)
                     keys = jax.random.split(jax.random.PRNGKey(0), S)
                     state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
@@ -124,10 +134,11 @@ def main(argv=None):
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
                             k, q, jnp.float32(0.8), hp, starts))
                         t0 = time.perf_counter()
-                        ev = jax.jit(wrap(fn)).lower(keys, state.q.params).compile()
+                        q = jax.vmap(trainer.planner_q)(state)
+                        ev = jax.jit(wrap(fn)).lower(keys, q).compile()
                         row[f"{name}_validation_compile_s"] = time.perf_counter() - t0
-                        jax.block_until_ready(ev(keys, state.q.params))
-                        evals[name] = (lambda ev=ev, keys=keys, q=state.q.params: ev(keys, q))
+                        jax.block_until_ready(ev(keys, q))
+                        evals[name] = (lambda ev=ev, keys=keys, q=q: ev(keys, q))
                 # Round-robin with the C floor for the same model steps, so load drift on this
                 # shared machine hits every variant alike.
                 floor_call, pool = c_floor_fn(env, S * K, H * substeps, 2)
@@ -153,6 +164,10 @@ def main(argv=None):
                     row.update(c_replay_floor_step_ms=1e3 * replay_step,
                                c_step_over_replay_floor=medians["c"] / args.scan_steps
                                / replay_step)
+                for name in variants:  # what the adaptive λ costs over the schedule
+                    base = name.rsplit("_adaptive", 1)[0]
+                    if name.endswith("_adaptive") and base in medians:
+                        row[f"{name}_over_schedule"] = medians[name] / medians[base]
                 msg = f"{args.env} S={S} K={K:4d} H={H:3d}:"
                 for name in variants:
                     step_s = medians[name] / args.scan_steps

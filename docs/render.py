@@ -66,6 +66,24 @@ BENCH = {
         ("C `mujoco.rollout` 1 thread / 2 threads", "{c_rollout_1t_ms:.2f} / {c_rollout_2t_ms:.2f} ms"),
     ]),
 }
+
+
+def _adaptive_cost(variant: str) -> list:
+    """benchmarks/protocol.py --lambda-rules schedule adaptive: the two λ rules' training step."""
+    v = variant
+    return [("seeds", "{seeds}"), ("K x H", "{particles} x {horizon}"),
+            ("step, schedule (E = 1)", "{%s_step_ms:.2f} ms" % v),
+            ("step, adaptive (E = 5)", "{%s_adaptive_step_ms:.2f} ms" % v),
+            ("ratio", "{%s_adaptive_over_schedule:.2f}x" % v),
+            ("validation (schedule / adaptive)",
+             "{%s_validation_s:.1f} / {%s_adaptive_validation_s:.1f} s" % (v, v)),
+            ("compile (schedule / adaptive)",
+             "{%s_compile_s:.1f} / {%s_adaptive_compile_s:.1f} s" % (v, v))]
+
+
+BENCH["adaptive-cartpole"] = (("results/benchmarks/protocol-cartpole-adaptive.json",),
+                              _adaptive_cost("one"))
+BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",), _adaptive_cost("c"))
 CELL = re.compile(r"\{([^{}:]+)(?::([^{}]*))?\}")
 
 
