@@ -224,4 +224,6 @@ def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None)
     args = argparse.Namespace(**dict(vars(build_parser().parse_args([])), **prog["args"]))
     if args.physics is None:  # runs from before --physics were all MJX
         args.physics = "mjx"
+    if args.ensemble is None:  # runs from before --ensemble: the schedule's single network
+        args.ensemble = 5 if args.lambda_rule == "adaptive" else 1
     return args, prog, step
