@@ -98,3 +98,15 @@ def test_a_newer_progress_format_is_refused_in_one_line():
             assert str(e).startswith("--resume runs/a: its checkpoints were written by a newer")
         else:
             raise AssertionError(f"format {bad!r} accepted")
+
+
+def test_an_older_runs_settings_read_as_it_ran():
+    """A checkpoint from before --physics and --ensemble: MJX physics, one Q network, the
+    schedule; its own settings kept."""
+    sys.path.insert(0, commands.EXPERIMENTS)
+    from harness import store
+    args = store.resumed_args({"env": "cartpole", "steps": 40, "horizon": 4})
+    assert (args.physics, args.ensemble, args.lambda_rule) == ("mjx", 1, "schedule")
+    assert (args.steps, args.horizon) == (40, 4)
+    args = store.resumed_args({"env": "cartpole", "lambda_rule": "adaptive", "ensemble": 3})
+    assert args.ensemble == 3

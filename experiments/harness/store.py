@@ -219,11 +219,17 @@ def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None)
         raise UsageError(f"--resume {out}: checkpoint {step} cannot be read ({type(e).__name__})")
     from harness.progress import check_format
     check_format(prog, f"--resume {out}")
-    # flags added after the run started take their defaults (e.g. --normalize-obs: off)
+    return resumed_args(prog["args"]), prog, step
+
+
+def resumed_args(saved: dict) -> argparse.Namespace:
+    """run.py's settings of a checkpointed run: its saved ones over today's defaults (flags
+    added after the run started take their defaults, e.g. --normalize-obs: off), and the
+    settings older runs did not record filled in as those runs ran."""
     from harness.cli import build_parser
-    args = argparse.Namespace(**dict(vars(build_parser().parse_args([])), **prog["args"]))
+    args = argparse.Namespace(**dict(vars(build_parser().parse_args([])), **saved))
     if args.physics is None:  # runs from before --physics were all MJX
         args.physics = "mjx"
     if args.ensemble is None:  # runs from before --ensemble: the schedule's single network
         args.ensemble = 5 if args.lambda_rule == "adaptive" else 1
-    return args, prog, step
+    return args
