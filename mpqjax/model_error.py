@@ -32,7 +32,6 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import chex
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
@@ -40,20 +39,13 @@ import optax
 from mpqjax import q_network
 
 
-class ErrorNetwork(nn.Module):
-    """(obs [..., O], action [..., A]) -> [..., 2]: (log ê_Q, log ê_M) at (s, a)."""
-
-    hidden: Sequence[int] = (100, 100)
-
-    @nn.compact
-    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        x = jnp.concatenate([obs, action], axis=-1)
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(2)(x)
+def error_network(hidden: Sequence[int] = (100, 100)) -> q_network.QNetwork:
+    """The Q-network's MLP with two outputs: (obs [..., O], action [..., A]) -> [..., 2], the
+    log error scales (log ê_Q, log ê_M) at (s, a)."""
+    return q_network.QNetwork(hidden=hidden, outputs=2)
 
 
-def init(key: chex.PRNGKey, network: ErrorNetwork, obs_dim: int, action_dim: int,
+def init(key: chex.PRNGKey, network: q_network.QNetwork, obs_dim: int, action_dim: int,
          learning_rate: chex.Numeric) -> q_network.QTrainState:
     """Parameters and Adam state of the error network. key is consumed."""
     params = network.init(key, jnp.zeros((obs_dim,)), jnp.zeros((action_dim,)))
@@ -80,21 +72,21 @@ def targets(q_mean, target: chex.Array, cost: chex.Array, model_cost: chex.Array
     return jax.lax.stop_gradient(jnp.log(jnp.abs(jnp.stack([e_q, e_m], axis=-1)) + floor))
 
 
-def loss(params: Any, network: ErrorNetwork, obs: jax.Array, action: jax.Array,
+def loss(params: Any, network: q_network.QNetwork, obs: jax.Array, action: jax.Array,
          target: jax.Array) -> jax.Array:
     """Mean squared error of both log outputs. obs [B, O], action [B, A], target [B, 2] -> []."""
     chex.assert_rank([obs, action, target], [2, 2, 2])
     return jnp.mean(jnp.sum((network.apply(params, obs, action) - target) ** 2, axis=-1))
 
 
-def log_variances(params: Any, network: ErrorNetwork, obs: jax.Array,
+def log_variances(params: Any, network: q_network.QNetwork, obs: jax.Array,
                   action: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(log ê_Q², log ê_M²) at (s, a): obs [..., O], action [..., A] -> two [...]."""
     log_var = 2.0 * network.apply(params, obs, action)
     return log_var[..., 0], log_var[..., 1]
 
 
-def update(state: q_network.QTrainState, network: ErrorNetwork, obs: jax.Array,
+def update(state: q_network.QTrainState, network: q_network.QNetwork, obs: jax.Array,
            action: jax.Array, target: jax.Array) -> tuple[q_network.QTrainState, jax.Array]:
     """One Adam step on ``loss``. Returns the new state and the loss before it."""
     value, grads = jax.value_and_grad(loss)(state.params, network, obs, action, target)

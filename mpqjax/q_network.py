@@ -18,17 +18,20 @@ import optax
 
 
 class QNetwork(nn.Module):
-    """Qhat(obs, action) -> scalar. hidden: widths of the ReLU layers."""
+    """Qhat(obs, action) -> scalar. hidden: widths of the ReLU layers; outputs: linear outputs
+    (1, the Q-network, returns [...]; more, e.g. ``model_error``'s two error scales, [..., n])."""
 
     hidden: Sequence[int] = (100, 100)
+    outputs: int = 1
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """obs: [..., O], action: [..., A] -> [...]."""
+        """obs: [..., O], action: [..., A] -> [...] (or [..., outputs])."""
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(1)(x)[..., 0]
+        out = nn.Dense(self.outputs)(x)
+        return out[..., 0] if self.outputs == 1 else out
 
 
 def make_optimizer(learning_rate: chex.Numeric) -> optax.GradientTransformation:

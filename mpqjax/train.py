@@ -306,8 +306,8 @@ class Trainer:
         return q_network.QNetwork(hidden=self.config.q_hidden)
 
     @property
-    def error_network(self) -> model_error.ErrorNetwork:
-        return model_error.ErrorNetwork(hidden=self.config.q_hidden)
+    def error_network(self) -> q_network.QNetwork:
+        return model_error.error_network(self.config.q_hidden)
 
     # ----------------------------------------------------------------- pieces
     def models(self, hparams: HParams) -> tuple[Any, Any]:
