@@ -18,18 +18,26 @@ EXPERIMENTS = os.path.join(ROOT, "experiments")
 MARKER = re.compile(r"^<!-- argparse: (\w+) -->$", re.M)
 
 
-def parser(script: str) -> argparse.ArgumentParser:
-    """The argparse parser of ``experiments/<script>.py``."""
+def parsers(script: str) -> list:
+    """The argparse parsers of ``experiments/<script>.py``: one, or one per mode."""
+    module = _module(script)
+    if hasattr(module, "build_parsers"):
+        return list(module.build_parsers().values())
+    return [module.build_parser()]
+
+
+def _module(script: str):
+    """``experiments/<script>.py`` as a module (its parsers load no JAX)."""
     if EXPERIMENTS not in sys.path:
         sys.path.insert(0, EXPERIMENTS)
     if script == "run":
         from harness import cli
-        return cli.build_parser()
+        return cli
     spec = importlib.util.spec_from_file_location(f"_docs_{script}",
                                                   os.path.join(EXPERIMENTS, f"{script}.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.build_parser()
+    return module
 
 
 def _cell(text: str) -> str:
@@ -48,8 +56,15 @@ def _default(action: argparse.Action) -> str:
 
 
 def render(script: str) -> str:
-    """The usage block and flag table of one script, as Markdown."""
-    p = parser(script)
+    """The usage block and flag table of one script (of each of its modes, for a script with
+    ``build_parsers``), as Markdown."""
+    found = parsers(script)
+    if len(found) == 1:
+        return _table(found[0])
+    return "\n".join(f"### `{p.prog}`\n\n" + _table(p) for p in found)
+
+
+def _table(p: argparse.ArgumentParser) -> str:
     usage = p.format_usage().strip()
     rows = ["| flag | default | meaning |", "| --- | --- | --- |"]
     for a in p._actions:

@@ -1,20 +1,24 @@
 #!/usr/bin/env python
 """The paper's experiments, one command per panel (Fig. 2a-g on cartpole, Fig. 3 on pen and peg).
 
-    python experiments/figures.py --list
-    python experiments/figures.py decay-h32                 # the paper's protocol (100k steps)
-    python experiments/figures.py fixed-lambda --scale 0.2  # 20k steps: marked as reduced
-    python experiments/figures.py --resume runs/fig-decay-h32-<time>
-    python experiments/figures.py --redraw runs/fig-decay-h32-<time>   # new plot code, no run
-    python experiments/figures.py fixed-lambda --no-ppo --curves "λ=0.9,λ=0.8" --out runs/a
-    python experiments/figures.py --merge runs/a runs/b --out runs/fig-fixed-lambda  # parts
+    python experiments/figures.py list
+    python experiments/figures.py run decay-h32                 # the paper's protocol (100k steps)
+    python experiments/figures.py run fixed-lambda --scale 0.2  # 20k steps: marked as reduced
+    python experiments/figures.py resume runs/fig-decay-h32-<time>
+    python experiments/figures.py redraw runs/fig-decay-h32-<time>   # new plot code, no run
+    python experiments/figures.py run fixed-lambda --no-ppo --curves "λ=0.9,λ=0.8" --out runs/a
+    python experiments/figures.py merge runs/a runs/b --out runs/fig-fixed-lambda  # parts
+    python experiments/figures.py table results/decay-h32-s1.0 --every 8000
+
+(The earlier one-parser form still works: ``figures.py NAME ...``, ``--list``, ``--table DIR``,
+``--redraw DIR``, ``--merge DIR ...``, ``--resume DIR``.)
 
 Each panel (experiments/harness/panels.py) is a list of programs, one per static setting (task,
 H, K); a program's grid of traced values (λ0, λF, b) runs vmapped with the seeds, as one compile.
 Writes figure.png (the panel, mean ± s.e. over seeds), results.json, curves.csv and SHA256SUMS to
 --out, and below it one run folder per program (run.py's files and checkpoints), so a figure
-killed at any point resumes with --resume. A panel too long for one session runs in parts
-(--curves, each with the panel's baselines) that --merge puts together (harness/parts.py).
+killed at any point resumes (``resume``). A panel too long for one session runs in parts
+(--curves, each with the panel's baselines) that ``merge`` puts together (harness/parts.py).
 """
 
 from __future__ import annotations
@@ -29,69 +33,9 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, cluster, figure_report, panels, parts, progress, store  # noqa: E402
+from harness import cli, cluster, config, errors, figure_report, panels, parts, progress, store  # noqa: E402
 
 SPEC = "figure.json"
-
-
-def build_parser():
-    p = cli.Parser(
-        prog="figures.py",
-        description="Runs one panel of the paper's experiments: every curve of the panel as "
-                    "MPQ(λ) over 3 seeds on the same 30 fixed validation starts, with its MPPI "
-                    "baselines (and PPO where the paper draws it). Ctrl-C checkpoints after "
-                    "the current block; --resume continues.",
-        formatter_class=cli.HelpFormatter)
-    p.add_argument("name", nargs="?", help="the panel to run (see --list)")
-    p.add_argument("--list", action="store_true", help="list the panels, their paper figure "
-                   "and claim, and exit")
-    p.add_argument("--table", metavar="DIR", default=None,
-                   help="print the summary of the finished figure in DIR as a Markdown table "
-                        "(after checking its SHA256SUMS), and exit")
-    p.add_argument("--every", type=int, default=None, metavar="STEPS",
-                   help="with --table: also print every MPQ(λ) curve's mean validation reward "
-                        "over seeds at every STEPS env steps and at the last validation "
-                        "(REPRODUCTION.md's per-validation tables are --every 8000)")
-    p.add_argument("--redraw", metavar="DIR", default=None,
-                   help="rewrite figure.png, results.json and curves.csv of the finished figure "
-                        "in DIR (a run folder, with its programs' folders) with this checkout's "
-                        "report code, running nothing, and exit")
-    p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
-                   help="put the finished parts of one figure (runs of the same panel and "
-                        "settings with --curves; their folders, or results/ copies that keep "
-                        "their program folders) together into --out, running nothing: each "
-                        "curve from the part that ran it, the baselines from the first part, "
-                        "every part's baselines recorded in results.json; and exit")
-    p.add_argument("--curves", default=None, metavar="LABEL,...",
-                   help="run only these curves of the panel (labels as --list prints them; "
-                        "'lambda' may stand for 'λ' and '->' for '→'), with the panel's MPPI "
-                        "baselines: a part of "
-                        "the figure, said so in every output and the plot's title, for --merge "
-                        "to put together with the others (needs --no-ppo where the panel draws "
-                        "PPO) [default: every curve]")
-    p.add_argument("--scale", type=float, default=1.0,
-                   help="fraction of the paper's training steps (and so of its validations), "
-                        "in (0, 1]; every other setting stays the paper's. Below 1 every output "
-                        "and the plot's title say it is not the paper's protocol")
-    p.add_argument("--seeds", type=int, default=3, help="training seeds per curve")
-    p.add_argument("--no-ppo", action="store_true",
-                   help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
-                        "steps per seed at scale 1: about 4-5 min per seed on a 2-core CPU)")
-    p.add_argument("--physics", choices=("mjx", "c"), default=None,
-                   help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread pool) "
-                        "[default: the task's: on a CPU mjx for cartpole, c for peg and pen; "
-                        "mjx on a GPU]; written into figure.json and results.json")
-    p.add_argument("--env", default=None,
-                   help="run the panel on another task with the panel's settings, e.g. "
-                        "playground:CartpoleSwingup (a MuJoCo Playground env; pip install "
-                        "\".[playground]\"); written into every output and the plot's title, as "
-                        "not the paper's protocol [default: the panel's task]")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a size of every program, for smoke tests and what-ifs: "
-                        + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
-                        "every output and the plot's title, as not the paper's protocol")
-    cli.add_session_arguments(p, "fig-NAME")
-    return p
 
 
 SETTABLE = ("steps", "eval_every", "eval_episodes", "episode_length", "particles", "batch_size",
@@ -116,30 +60,160 @@ def parse_sets(items):
     return out
 
 
+MODES = {
+    "run": "run one panel: every curve as MPQ(λ) over the seeds, with its MPPI baselines",
+    "resume": "continue an interrupted figure from its programs' last good checkpoints",
+    "list": "list the panels, their paper figure, claim and curves",
+    "table": "print a finished figure's summary as a Markdown table",
+    "redraw": "rewrite a finished figure's files with this checkout's report code",
+    "merge": "put the finished parts of one figure (--curves runs) together",
+}
+# The earlier one-parser form, kept as aliases: ``figures.py --table DIR`` is ``figures.py
+# table DIR``, ``figures.py NAME ...`` is ``figures.py run NAME ...``.
+ALIASES = {"--list": "list", "--table": "table", "--redraw": "redraw", "--merge": "merge",
+           "--resume": "resume"}
+
+
+class ModeParser(cli.Parser):
+    """One mode's parser: a flag of another mode is refused in one line naming it."""
+
+    def error(self, message):
+        if message.startswith("unrecognized arguments: "):
+            raise cli.UsageError(f"{self.prog} takes only its own flags (see {self.prog} "
+                                 f"--help); drop {message.split(': ', 1)[1]}")
+        raise cli.UsageError(message)
+
+
+def build_parsers() -> dict:
+    """{mode: its parser}: each mode has only its own flags."""
+    def new(mode, description):
+        return ModeParser(prog=f"figures.py {mode}", description=description,
+                          formatter_class=cli.HelpFormatter)
+
+    run = new("run", "Runs one panel of the paper's experiments: every curve of the panel as "
+                     "MPQ(λ) over 3 seeds on the same 30 fixed validation starts, with its MPPI "
+                     "baselines (and PPO where the paper draws it). Ctrl-C checkpoints after "
+                     "the current block; figures.py resume continues. `figures.py NAME ...` "
+                     "is the same command.")
+    run.add_argument("name", nargs="?", help="the panel to run (figures.py list shows them)")
+    run.add_argument("--curves", default=None, metavar="LABEL,...",
+                     help="run only these curves of the panel (labels as figures.py list "
+                          "prints them; 'lambda' may stand for 'λ' and '->' for '→'), with the "
+                          "panel's MPPI baselines: a part of the figure, said so in every "
+                          "output and the plot's title, for figures.py merge to put together "
+                          "with the others (needs --no-ppo where the panel draws PPO) "
+                          "[default: every curve]")
+    run.add_argument("--scale", type=float, default=1.0,
+                     help="fraction of the paper's training steps (and so of its "
+                          "validations), in (0, 1]; every other setting stays the paper's. "
+                          "Below 1 every output and the plot's title say it is not the "
+                          "paper's protocol")
+    run.add_argument("--seeds", type=int, default=3, help="training seeds per curve")
+    run.add_argument("--no-ppo", action="store_true",
+                     help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
+                          "steps per seed at scale 1: about 4-5 min per seed on a 2-core CPU)")
+    run.add_argument("--physics", choices=("mjx", "c"), default=None,
+                     help="physics of every program: mjx (MJX-JAX) or c (C MuJoCo's thread "
+                          "pool) [default: the task's: on a CPU mjx for cartpole, c for peg "
+                          "and pen; mjx on a GPU]; written into figure.json and results.json")
+    run.add_argument("--env", default=None,
+                     help="run the panel on another task with the panel's settings, e.g. "
+                          "playground:CartpoleSwingup (a MuJoCo Playground env; pip install "
+                          "\".[playground]\"); written into every output and the plot's "
+                          "title, as not the paper's protocol [default: the panel's task]")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a size of every program, for smoke tests and what-ifs: "
+                          + ", ".join(SETTABLE) + " (run.py's flag names with _); written into "
+                          "every output and the plot's title, as not the paper's protocol")
+    cli.add_session_arguments(run, "fig-NAME", resume=False)
+
+    resume = new("resume", "Continues the interrupted figure in DIR from its programs' last "
+                           "good checkpoints (taken at every validation; each is verified "
+                           "against its digest), with its own settings. `figures.py --resume "
+                           "DIR` is the same command.")
+    resume.add_argument("dir", metavar="DIR", help="the figure's folder")
+    cli.add_session_arguments(resume, "fig-NAME", resume=False, out=False)
+
+    new_list = new("list", "Lists the panels: their paper figure, the claim they test, their "
+                           "task and curves. `figures.py --list` is the same command.")
+
+    table = new("table", "Prints the summary of the finished figure in DIR as a Markdown table, "
+                         "after checking its SHA256SUMS. `figures.py --table DIR` is the same "
+                         "command.")
+    table.add_argument("dir", metavar="DIR", help="a finished figure's folder (or its "
+                                                  "results/ copy)")
+    table.add_argument("--every", type=int, default=None, metavar="STEPS",
+                       help="also print every MPQ(λ) curve's mean validation reward over seeds "
+                            "at every STEPS env steps and at the last validation "
+                            "(REPRODUCTION.md's per-validation tables are --every 8000)")
+
+    redraw = new("redraw", "Rewrites figure.png, results.json and curves.csv of the finished "
+                           "figure in DIR (a run folder, with its programs' folders) with this "
+                           "checkout's report code, running nothing. `figures.py --redraw DIR` "
+                           "is the same command.")
+    redraw.add_argument("dir", metavar="DIR", help="a finished figure's run folder")
+
+    merge = new("merge", "Puts the finished parts of one figure (runs of the same panel and "
+                         "settings with --curves; their folders, or results/ copies that keep "
+                         "their program folders) together into --out, running nothing: each "
+                         "curve from the part that ran it, the baselines from the first part, "
+                         "every part's baselines recorded in results.json. `figures.py --merge "
+                         "DIR ...` is the same command.")
+    merge.add_argument("dirs", nargs="+", metavar="DIR", help="the parts' folders")
+    merge.add_argument("--out", default=None,
+                       help="output folder; must not exist or be empty "
+                            "[default: runs/fig-NAME-<time>]")
+    for p in (new_list, table, redraw, merge):
+        p.add_argument("--no-progress", action="store_true",
+                       help="accepted for symmetry with run (these modes show no bar)")
+    return {"run": run, "resume": resume, "list": new_list, "table": table, "redraw": redraw,
+            "merge": merge}
+
+
+def overview() -> str:
+    lines = ["usage: figures.py MODE [flags]   (figures.py MODE --help for its flags)", "",
+             "The paper's experiments, one command per panel. Modes:"]
+    lines += [f"  {m:<8} {what}" for m, what in MODES.items()]
+    lines += ["", "figures.py NAME [flags] runs panel NAME (= figures.py run NAME); the "
+              "earlier flags --list, --table, --redraw, --merge and --resume name their mode."]
+    return "\n".join(lines)
+
+
+def canonical(argv) -> list:
+    """``argv`` in the mode form: a leading mode as is; one of the earlier mode flags moved to
+    the front as its mode (``--table=DIR`` too); anything else is ``run``."""
+    argv = list(argv)
+    if argv and argv[0] in MODES:
+        return argv
+    hits = [i for i, a in enumerate(argv) if a.split("=")[0] in ALIASES]
+    if len(hits) > 1:
+        raise cli.UsageError(f"{argv[hits[0]].split('=')[0]} and {argv[hits[1]].split('=')[0]}: "
+                             "one mode at a time")
+    if not hits:
+        return ["run", *argv]
+    i = hits[0]
+    flag, eq, value = argv[i].partition("=")
+    if i > 0 and not argv[0].startswith("-"):  # figures.py NAME --resume DIR
+        raise cli.UsageError(f"{flag} reads the figure's own settings; drop the panel name "
+                             f"{argv[0]!r}")
+    return [ALIASES[flag], *argv[:i], *([value] if eq else []), *argv[i + 1:]]
+
+
 def parse_args(argv):
-    args = build_parser().parse_args(argv)
-    cli.check_session(args, argv)
-    if args.every is not None and (not args.table or args.every <= 0):
-        raise cli.UsageError("--every takes a positive number of env steps, with --table")
-    if args.table or args.redraw or args.merge:
-        if args.name or args.resume or args.curves:
-            raise cli.UsageError("--table, --redraw and --merge read finished figures' own "
-                                 "settings; drop the panel name, --resume and --curves")
-        if sum(map(bool, (args.table, args.redraw, args.merge))) > 1:
-            raise cli.UsageError("--table, --redraw and --merge: one at a time")
-        allowed = {"--table", "--every", "--redraw", "--merge", "--no-progress"} | (
-            {"--out"} if args.merge else set())
-        others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in allowed]
-        if others:
-            raise cli.UsageError(f"--table, --redraw and --merge take the figures' own "
-                                 f"settings; drop {' '.join(others)}")
-        return args
-    if args.list or args.resume:
-        if args.name and args.resume:
-            raise cli.UsageError("--resume uses the figure's own settings; drop the panel name")
-        return args
+    """(mode, its checked namespace); raises UsageError."""
+    argv = canonical(argv)
+    mode, rest = argv[0], argv[1:]
+    args = build_parsers()[mode].parse_args(rest)
+    if getattr(args, "devices", None) is not None and args.devices < 1:
+        raise cli.UsageError(f"--devices must be >= 1, got {args.devices}")
+    if mode == "table" and args.every is not None and args.every <= 0:
+        raise cli.UsageError("--every takes a positive number of env steps")
+    if mode == "resume" and not os.path.isdir(args.dir):
+        raise cli.UsageError(f"--resume {args.dir}: no such folder")
+    if mode != "run":
+        return mode, args
     if not args.name:
-        raise cli.UsageError("name a panel (figures.py --list shows them)")
+        raise cli.UsageError("name a panel (figures.py list shows them)")
     if args.name not in panels.PANELS:
         raise cli.UsageError(f"unknown panel {args.name!r}; valid: {', '.join(panels.PANELS)}")
     if args.env is not None:
@@ -157,7 +231,7 @@ def parse_args(argv):
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be >= 1, got {args.seeds}")
     args.set = parse_sets(args.set)
-    return args
+    return mode, args
 
 
 def print_list():
@@ -192,7 +266,7 @@ def read_spec(out: str, flag: str = "--resume") -> dict:
 
 
 def program_args(panel, program, spec, devices, no_progress):
-    """run.py's namespace for one program of the panel, scaled and fully checked."""
+    """The ``RunConfig`` of one program of the panel, scaled and fully checked."""
     # figures from before --physics ran on MJX
     settings = dict(program.settings, **({"env": spec["env"]} if spec.get("env") else {}))
     args = cli.settings_namespace(**settings, methods=list(program.methods),
@@ -208,7 +282,7 @@ def program_args(panel, program, spec, devices, no_progress):
     if "ppo_steps" not in sets:
         args.ppo_steps = panels.scaled_steps(args.ppo_steps, args.ppo_eval_every, spec["scale"])
     cli.resolve(args, env, list(program.grid))
-    return args
+    return config.freeze(args)
 
 
 def programs_of(panel, spec):
@@ -220,8 +294,7 @@ def programs_of(panel, spec):
 
 
 def check_processes(panel, spec):
-    if cluster.count() > 1 and panel.ppo and spec["ppo"]:
-        raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
+    cluster.one_process_ppo(cluster.count() > 1, panel.ppo and spec["ppo"], "add --no-ppo")
 
 
 # ------------------------------------------------------------------------- running
@@ -315,7 +388,7 @@ def merge(folders, out=None):
 def _open(program, args, sub, out, bar, no_progress):
     from harness import runner
     on_units = lambda n: bar.update(n / 1e6)
-    common = dict(prog_name="figures.py", show_bars=False, on_units=on_units, resume_root=out)
+    common = dict(script="figures.py", show_bars=False, on_units=on_units, resume_root=out)
     cluster.barrier("program-start")  # every process looks at the folder as it is now
     store.claim(sub, "program folder")  # also against a run.py --resume of this program alone
     # a program's settings are the figure's: with no checkpoint that passes its digest (e.g.
@@ -324,16 +397,12 @@ def _open(program, args, sub, out, bar, no_progress):
         sub, f"figures.py: program {program.name}", none_ok=True,
         damaged=os.path.join(out, "damaged-checkpoints", program.name))
     if step is not None:
-        saved, prog, step = store.load_resume(sub, "figures.py", step)
-        saved.no_progress = no_progress
-        if args.devices is not None:  # else the run's own count, so it repeats its rounding
-            saved.devices = args.devices
-        session = runner.open_run(saved, progress.grid_of(prog), sub, resume_step=step,
-                                  prog=prog, **common)
-        done = prog["mpq_history"]
+        session = runner.resume_run(sub, devices=args.devices, no_progress=no_progress,
+                                    step=step, **common)
+        done = session.prog["mpq_history"]
         if done:
-            n_traj = saved.seeds * len(session.grid)
-            bar.update(progress.model_steps_mpq_block(saved, n_traj) * (len(done) - 1) / 1e6)
+            n_traj = session.args.seeds * len(session.grid)
+            bar.update(progress.model_steps_mpq_block(session.args, n_traj) * (len(done) - 1) / 1e6)
         return session
     if os.path.isdir(sub):  # started but nothing saved: begin it again
         if cluster.is_main():
@@ -343,55 +412,67 @@ def _open(program, args, sub, out, bar, no_progress):
 
 def main(argv=None) -> int:
     """Bad input anywhere, before the run or from a program's checkpoints: one line, exit 2."""
-    try:
-        return _main(sys.argv[1:] if argv is None else list(argv))
-    except cli.UsageError as e:
-        print(f"figures.py: error: {e}", file=sys.stderr)
-        return 2
+    return errors.guard("figures.py", _main, argv)
 
 
 def _main(argv) -> int:
-    args = parse_args(argv)
-    cluster_cfg = (None if args.list or args.table or args.redraw or args.merge
-                   else cluster.check(args, bool(args.resume)))
-    if cluster_cfg is not None and args.name and not args.no_ppo \
-            and panels.PANELS[args.name].ppo:
-        raise cli.UsageError(cluster.PPO_ONE_PROCESS + "; add --no-ppo")
+    if list(argv) in (["-h"], ["--help"]):
+        print(overview())
+        return 0
+    mode, args = parse_args(argv)
+    return {"list": do_list, "table": do_table, "merge": do_merge, "redraw": do_redraw,
+            "run": do_run, "resume": do_run}[mode](args, canonical(argv))
+
+
+def do_list(args, argv) -> int:
+    try:
+        print_list()
+    except BrokenPipeError:  # e.g. piped into head: the reader has what it wanted
+        sys.stderr.close()
+    return 0
+
+
+def do_table(args, argv) -> int:
+    try:  # load_run checks the SHA256SUMS (once) before reading
+        results, rows = figure_report.load_run(args.dir)
+    except RuntimeError as e:
+        raise cli.UsageError(f"--table {e}") from None
+    print(figure_report.markdown(results), end="")
+    if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
+        print("\n" + figure_report.hk_markdown(results), end="")
+    if args.every:
+        print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
+    return 0
+
+
+def do_merge(args, argv) -> int:
+    results, out = merge(args.dirs, args.out)
+    left = results.get("curves")
+    print(f"merged {len(args.dirs)} parts into {out}/ ({len(results['summary'])} curves"
+          + (f"; still a part: {', '.join(left)}" if left else "; the whole panel") + ")")
+    return 0
+
+
+def do_redraw(args, argv) -> int:
+    results = redraw(args.dir)
+    print(f"rewrote figure.png, results.json and curves.csv in {args.dir}/ "
+          f"({len(results['summary'])} curves)")
+    return 0
+
+
+def do_run(args, argv) -> int:
+    """A new figure (run) or an interrupted one (resume): its programs one after another."""
+    resuming = argv[0] == "resume"
+    cluster_cfg = cluster.check(args, resuming)
+    cluster.one_process_ppo(cluster_cfg is not None, not resuming and not args.no_ppo
+                            and panels.PANELS[args.name].ppo, "add --no-ppo")
     if cluster_cfg is not None and not cluster.is_child():
         return cluster.supervise("figures.py", os.path.abspath(__file__), argv,
-                                 args.out or args.resume)
-    if args.list:
-        try:
-            print_list()
-        except BrokenPipeError:  # e.g. piped into head: the reader has what it wanted
-            sys.stderr.close()
-        return 0
-    if args.table:
-        try:  # load_run checks the SHA256SUMS (once) before reading
-            results, rows = figure_report.load_run(args.table)
-        except RuntimeError as e:
-            raise cli.UsageError(f"--table {e}") from None
-        print(figure_report.markdown(results), end="")
-        if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
-            print("\n" + figure_report.hk_markdown(results), end="")
-        if args.every:
-            print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
-        return 0
-    if args.merge:
-        results, out = merge(args.merge, args.out)
-        left = results.get("curves")
-        print(f"merged {len(args.merge)} parts into {out}/ ({len(results['summary'])} curves"
-              + (f"; still a part: {', '.join(left)}" if left else "; the whole panel") + ")")
-        return 0
-    if args.redraw:
-        results = redraw(args.redraw)
-        print(f"rewrote figure.png, results.json and curves.csv in {args.redraw}/ "
-              f"({len(results['summary'])} curves)")
-        return 0
+                                 args.dir if resuming else args.out)
     from harness import runner  # JAX, MuJoCo and the tasks: only once the input is checked
     runner.start_jax(args.devices, cluster_cfg)
-    if args.resume:
-        out = args.resume
+    if resuming:
+        out = args.dir
         store.claim(out)  # before any checkpoint is read, or moved aside
         spec = read_spec(out)
         if store.sealed(out)[0]:
@@ -431,12 +512,13 @@ def _main(argv) -> int:
         raise
     except Exception as e:
         print(f"figures.py: {runner.failure_line(None, e)}; the finished programs and the "
-              f"checkpoints are in {out}; resume with: python experiments/figures.py --resume {out}",
+              f"checkpoints are in {out}; resume with: python experiments/figures.py resume {out}",
               file=sys.stderr)
         runner.exit_now(1)
     if cluster.is_main():
         figure_report.print_summary(results, out, time.perf_counter() - t0)
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(cluster.leave(main()))

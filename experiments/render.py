@@ -13,7 +13,6 @@ osmesa).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
@@ -22,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli  # noqa: E402  (light)
+from harness import cli, errors  # noqa: E402  (light)
 
 GL_HINT = {"osmesa": "apt-get install libosmesa6", "egl": "apt-get install libegl1 libgl1-mesa-dri"}
 
@@ -101,7 +100,12 @@ def write_gif(path: str, panels, fps: int) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
+    """Bad input (flags, a run that cannot be read, no OpenGL): one line, exit 2."""
+    return errors.guard("render.py", _main, argv)
+
+
+def _main(argv) -> int:
+    p = cli.Parser(prog="render.py", description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="a finished run folder with results.json and q_final.msgpack")
     p.add_argument("--out", required=True, help="the GIF to write (must not exist)")
     p.add_argument("--start", type=int, default=0, help="which validation start [default: 0]")
@@ -114,30 +118,26 @@ def main(argv=None) -> int:
                    help="camera closer by this factor than the view of the whole model "
                         "[default: 1]")
     args = p.parse_args(argv)
+    if os.path.exists(args.out):
+        raise cli.UsageError(f"--out {args.out} exists; refusing to overwrite it")
+    if not args.zoom > 0:
+        raise cli.UsageError(f"--zoom must be > 0, got {args.zoom}")
+    for name in ("width", "height", "fps"):
+        if getattr(args, name) < 1:
+            raise cli.UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
     try:
-        if os.path.exists(args.out):
-            raise cli.UsageError(f"--out {args.out} exists; refusing to overwrite it")
-        if not args.zoom > 0:
-            raise cli.UsageError(f"--zoom must be > 0, got {args.zoom}")
-        for name in ("width", "height", "fps"):
-            if getattr(args, name) < 1:
-                raise cli.UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
-        try:
-            import mujoco
-            mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
-        except Exception as e:  # no OpenGL library for headless rendering
-            gl = os.environ["MUJOCO_GL"]
-            raise cli.UsageError(f"MuJoCo cannot render headless with MUJOCO_GL={gl} "
-                                 f"({type(e).__name__}); install it: "
-                                 f"{GL_HINT.get(gl, 'an OpenGL library')}") from None
-        from harness import saved
-        run = saved.load(args.run, args.row)
-        n = run.config["eval_episodes"]
-        if not 0 <= args.start < n:
-            raise cli.UsageError(f"--start {args.start}: the run has {n} validation starts")
-    except cli.UsageError as e:
-        print(f"render.py: error: {e}", file=sys.stderr)
-        return 2
+        import mujoco
+        mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
+    except Exception as e:  # no OpenGL library for headless rendering
+        gl = os.environ["MUJOCO_GL"]
+        raise cli.UsageError(f"MuJoCo cannot render headless with MUJOCO_GL={gl} "
+                             f"({type(e).__name__}); install it: "
+                             f"{GL_HINT.get(gl, 'an OpenGL library')}") from None
+    from harness import saved
+    run = saved.load(args.run, args.row)
+    n = run.config["eval_episodes"]
+    if not 0 <= args.start < n:
+        raise cli.UsageError(f"--start {args.start}: the run has {n} validation starts")
     panels = []
     for label, reward, qpos, mocap in episodes(run, args.start):
         images = frames(run.env.mj_model, qpos, mocap, args.width, args.height, args.zoom)

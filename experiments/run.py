@@ -20,16 +20,12 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli, cluster, progress, report, store  # noqa: E402  (light: no JAX yet)
+from harness import cli, cluster, config, errors, progress, report, store  # noqa: E402  (light: no JAX yet)
 
 
 def main(argv=None) -> int:
     """Bad input, before the run starts: one line, exit 2 (nothing written)."""
-    try:
-        return _main(sys.argv[1:] if argv is None else list(argv))
-    except cli.UsageError as e:
-        print(f"run.py: error: {e}", file=sys.stderr)
-        return 2
+    return errors.guard("run.py", _main, argv)
 
 
 def _main(argv) -> int:
@@ -45,20 +41,15 @@ def _main(argv) -> int:
     created = None
     if args.resume:
         store.claim(args.resume)  # before any checkpoint is read, or moved aside
-        saved, prog, step = store.load_resume(args.resume)
-        saved.no_progress = args.no_progress
-        # By default the run's own device count, so a resumed run repeats its rounding.
-        if args.devices is not None:
-            saved.devices = args.devices
-        session = runner.open_run(saved, progress.grid_of(prog), args.resume,
-                                  resume_step=step, prog=prog)
+        session = runner.resume_run(args.resume, devices=args.devices,
+                                    no_progress=args.no_progress)
     else:
         env = cli.make_env(args.env)
         cli.resolve(args, env)
         out = args.out or store.default_out(args.env)
         store.check_out(out)
         created = not os.path.exists(out)
-        session = runner.open_run(args, progress.default_grid(args), out)
+        session = runner.open_run(config.freeze(args), progress.default_grid(args), out)
 
     runner.install_signal_handlers(session)
     if session.args.tensorboard and cluster.is_main():

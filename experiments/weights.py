@@ -22,7 +22,6 @@ Writes weights.json into the folder given with --out (default: prints only).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -30,22 +29,23 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from harness import cli  # noqa: E402  (light)
+from harness import cli, errors  # noqa: E402  (light)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="weights.py", description=__doc__.split("\n\n")[0])
+    """Bad input (flags, a run that cannot be read): one line, exit 2."""
+    return errors.guard("weights.py", _main, argv)
+
+
+def _main(argv) -> int:
+    p = cli.Parser(prog="weights.py", description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="a finished run folder with results.json and q_final.msgpack")
     p.add_argument("--row", type=int, default=0, help="which trajectory of q_final.msgpack "
                    "(grid point x seed, in its order) [default: 0]")
     p.add_argument("--out", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
-    try:
-        from harness import saved
-        run = saved.load(args.run, args.row)
-    except cli.UsageError as e:
-        print(f"weights.py: error: {e}", file=sys.stderr)
-        return 2
+    from harness import saved
+    run = saved.load(args.run, args.row)
     import jax
     import jax.numpy as jnp
     import numpy as np

@@ -32,11 +32,12 @@ def _blocks():
 BLOCKS = _blocks()
 
 
-def _run(page, code, capsys):
-    """Runs one block; a block that sets JAX's device count runs in a fresh interpreter."""
+def _run(page, code, capsys, tmp_path):
+    """Runs one block; a block that sets JAX's device count runs in a fresh interpreter (outside
+    the checkout, so that it imports the installed package as a user's would)."""
     if "use_cpu_cores(" in code:
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           cwd=ROOT, timeout=600)
+                           cwd=tmp_path, timeout=600)
         assert r.returncode == 0, r.stderr[-3000:]
         return r.stdout.split()
     exec(compile(code, page, "exec"), {"__name__": "__docs__"})
@@ -49,8 +50,8 @@ def test_pages_have_their_examples():
 
 
 @pytest.mark.parametrize("page,index,code", BLOCKS, ids=[f"{p}:{i}" for p, i, _ in BLOCKS])
-def test_python_block_runs(page, index, code, capsys):
-    printed = _run(page, code, capsys)
+def test_python_block_runs(page, index, code, capsys, tmp_path):
+    printed = _run(page, code, capsys, tmp_path)
     if "blended_q(jnp.array([1.0, 2.0, 3.0]), jnp.array([5.0, 4.0, 3.0, 2.0]), 0.99, 0.5)" in code:
         from test_blend import eq9_brute_force
         want = eq9_brute_force([1.0, 2.0, 3.0], [5.0, 4.0, 3.0, 2.0], 0.99, 0.5)
@@ -64,6 +65,8 @@ def test_python_block_runs(page, index, code, capsys):
     if "print(blended_q(costs, values, 0.99, 0.0))" in code:  # the algorithm page's limits
         assert abs(float(printed[0]) - 5.0) < 1e-6
         assert abs(float(printed[1]) - (1 + 0.99 * 2 + 0.99 ** 2 * 3 + 0.99 ** 3 * 2)) < 1e-4
+    if "task.with_model_error(cartpole" in code:  # the planner's cart x 0.5, pole x 2
+        assert " ".join(printed).endswith("[0.5 2. ]"), printed
     if "sharding.replicated(plan, mesh)" in code:
         assert printed[0] == "2"  # the plan really ran split over two devices
 
@@ -111,11 +114,13 @@ def test_cli_page_lists_every_flag(site):
     import hooks
     html = (site / "cli" / "index.html").read_text()
     for script in ("run", "figures"):
-        for action in hooks.parser(script)._actions:
-            if action.dest == "help":
-                continue
-            for flag in action.option_strings:
-                assert f"<code>{flag}</code>" in html, (script, flag)
+        for parser in hooks.parsers(script):  # figures.py: every mode's
+            assert f"<code>{parser.prog}</code>" in html or script == "run", parser.prog
+            for action in parser._actions:
+                if action.dest == "help":
+                    continue
+                for flag in action.option_strings:
+                    assert f"<code>{flag}</code>" in html, (parser.prog, flag)
 
 
 def test_rendered_tables_are_the_results_files():

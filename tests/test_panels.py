@@ -51,12 +51,41 @@ def test_list_and_bad_input():
                         ([], "name a panel"),
                         (["fixed-lambda", "--no-ppo", "--curves", "λ=0.3"], "unknown curve 'λ=0.3'"),
                         (["fixed-lambda", "--curves", "λ=0.9"], "add --no-ppo"),
-                        (["--merge", "a", "--table", "b"], "one at a time"),
-                        (["--merge", "a", "--curves", "λ=1"], "drop the panel name"),
+                        (["--merge", "a", "--table", "b"], "one mode at a time"),
+                        (["--merge", "a", "--curves", "λ=1"], "drop --curves λ=1"),
                         (["--merge", "a", "--scale", "0.5"], "drop --scale"),
-                        (["--table", "a", "--out", "b"], "drop --out")]:
+                        (["--table", "a", "--out", "b"], "drop --out"),
+                        (["table", "a", "--out", "b"], "drop --out"),
+                        (["decay-h32", "--resume", "a"], "drop the panel name"),
+                        (["run", "decay-h32", "--every", "8"], "drop --every"),
+                        (["resume", "nosuch"], "no such folder")]:
         r = _run(*args)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_earlier_figure_flags_are_aliases_of_the_modes():
+    """Every form the README and docs show keeps working: a mode flag names its mode, a panel
+    name alone is ``run``; each mode then parses only its own flags."""
+    import figures
+    cases = {("--list",): ["list"],
+             ("--table", "d", "--every", "8000"): ["table", "d", "--every", "8000"],
+             ("--table=d",): ["table", "d"],
+             ("--merge", "a", "b", "--out", "c"): ["merge", "a", "b", "--out", "c"],
+             ("--resume", "d", "--no-progress"): ["resume", "d", "--no-progress"],
+             ("--redraw", "d"): ["redraw", "d"],
+             ("decay-h32", "--scale", "0.2"): ["run", "decay-h32", "--scale", "0.2"],
+             ("table", "d"): ["table", "d"], (): ["run"]}
+    for argv, mode_form in cases.items():
+        assert figures.canonical(list(argv)) == mode_form, argv
+    mode, args = figures.parse_args(["--merge", "a", "b", "--out", "c"])
+    assert mode == "merge" and args.dirs == ["a", "b"] and args.out == "c"
+    mode, args = figures.parse_args(["--table", "d", "--every", "8000"])
+    assert (mode, args.dir, args.every) == ("table", "d", 8000)
+    mode, args = figures.parse_args(["decay-h32", "--scale", "0.2", "--no-ppo",
+                                     "--set", "steps=40"])
+    assert (mode, args.name, args.scale, args.no_ppo, args.set) == \
+        ("run", "decay-h32", 0.2, True, {"steps": 40})
+    assert set(figures.build_parsers()) == set(figures.MODES)
 
 
 def test_a_part_keeps_only_its_curves_and_the_programs_that_have_them():

@@ -98,7 +98,7 @@ SECOND_SIGNAL = """
 import os, signal, sys, time, types
 sys.path.insert(0, {experiments!r})
 from harness import runner
-s = types.SimpleNamespace(stop=None, prog_name="run.py", resume_root=None, out="runs/x")
+s = types.SimpleNamespace(stop=None, script="run.py", resume_root=None, out="runs/x")
 runner.install_signal_handlers(s)
 print("signalled at", time.time(), file=sys.stderr, flush=True)  # after the imports
 os.kill(os.getpid(), signal.SIGTERM)

@@ -6,6 +6,8 @@ One module per concern, each importing only modules above it (none of them loads
 - ``errors``: ``UsageError``, bad input (one line, exit code 2);
 - ``cluster``: a run as several cooperating processes, and their supervisor;
 - ``cli``: arguments, task defaults and every check of the input (before anything compiles);
+- ``config``: ``RunConfig``, a run's settings frozen and typed once checked, and the migration
+  of older progress records (the schema ``--resume`` reads);
 - ``progress``: the progress record every checkpoint saves, grid points, method keys, curve rows;
 - ``store``: output folders, checkpoints (with digests) and resume;
 - ``report``: results.json, curves.csv, plots and the printed table;

@@ -74,10 +74,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--temperature", type=float, default=None, help="MPPI temperature β " + task_defaults.help_text('temperature'))
     p.add_argument("--discount", type=float, default=None, help="discount γ " + task_defaults.help_text('discount'))
     p.add_argument("--bias", type=float, default=None,
-                   help="model bias factor b. cartpole: cart and pole masses x (1 + b), b > -1 "
-                        "[-0.5]; peg: the planner puts the hole at hole + (-b)(reading - hole), "
-                        "b in [-1, 0], -1 = noiseless-sensor model [-1]; peg-mass: peg mass x "
-                        "(1 + b) [1]; pen: pen mass, inertia, friction x (1 + b) [1]")
+                   help="model bias factor b. " + task_defaults.bias_help())
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate of the Q-network")
     p.add_argument("--batch-size", type=int, default=None, help="Q minibatch size " + task_defaults.help_text('batch_size'))
     p.add_argument("--buffer-size", type=int, default=None, help="FIFO replay buffer size " + task_defaults.help_text('buffer_size'))
@@ -109,14 +106,18 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                         "[task: playground tasks playground, ours mpqjax]")
 
 
-def add_session_arguments(p: argparse.ArgumentParser, what: str = "run") -> None:
-    """Flags of a session rather than of the experiment (output, resume, devices, display)."""
-    p.add_argument("--out", default=None,
-                   help=f"output folder; must not exist or be empty [default: runs/<{what}>-<time>]")
-    p.add_argument("--resume", metavar="DIR", default=None,
-                   help=f"continue the interrupted {what} in DIR from its last good checkpoint "
-                        "(taken at every validation; each is verified against its digest), with "
-                        "its own settings; no other flags but --no-progress and --devices")
+def add_session_arguments(p: argparse.ArgumentParser, what: str = "run", resume: bool = True,
+                          out: bool = True) -> None:
+    """Flags of a session rather than of the experiment (output, resume, devices, display);
+    ``resume``/``out``: whether to offer --resume DIR and --out (a mode of its own may not)."""
+    if out:
+        p.add_argument("--out", default=None,
+                       help=f"output folder; must not exist or be empty [default: runs/<{what}>-<time>]")
+    if resume:
+        p.add_argument("--resume", metavar="DIR", default=None,
+                       help=f"continue the interrupted {what} in DIR from its last good checkpoint "
+                            "(taken at every validation; each is verified against its digest), "
+                            "with its own settings; no other flags but --no-progress and --devices")
     p.add_argument("--devices", type=int, default=None,
                    help="devices to split each planning step's particles over (results agree "
                         "to float rounding for any count). On a CPU each core becomes a JAX device. "
@@ -201,6 +202,8 @@ def check_given(args) -> None:
         every = d.eval_every if args.eval_every is None else args.eval_every
         if steps % every:
             raise UsageError(f"--eval-every ({every}) must divide --steps ({steps})")
+        if args.bias is not None:
+            _check_bias(args.bias, d, args.env, "")
 
 
 def check_env_and_methods(args) -> None:
@@ -304,7 +307,7 @@ def resolve(args, env, grid=None) -> None:
         bias = args.bias if point is None else point.bias
         where = "" if point is None else f" (grid point {point.label})"
         _check_lambda(lam0, lamf, where)
-        _check_bias(bias, env, where)
+        _check_bias(bias, env.defaults, env.name, where)
     if args.buffer_size < args.batch_size:
         raise UsageError(f"--buffer-size ({args.buffer_size}) must be >= --batch-size ({args.batch_size})")
     n_traj = args.seeds * len(points)
@@ -333,13 +336,14 @@ def _check_lambda(lam0, lamf, where):
                          f"use --lambda 0 --lambda-final 0 for a constant λ = 0{where}")
 
 
-def _check_bias(bias, env, where):
-    low, high = env.bias_range
-    if low is not None and not (bias >= low if env.bias_low_inclusive else bias > low):
-        raise UsageError(f"--bias must be {'>=' if env.bias_low_inclusive else '>'} {low:g} on "
-                         f"{env.name} ({env.bias_meaning}), got {bias}{where}")
+def _check_bias(bias, d, name, where):
+    """b against the task's range (``d``: its TaskDefaults, plain data)."""
+    low, high = d.bias_range
+    if low is not None and not (bias >= low if d.bias_low_inclusive else bias > low):
+        raise UsageError(f"--bias must be {'>=' if d.bias_low_inclusive else '>'} {low:g} on "
+                         f"{name} ({d.bias_meaning}), got {bias}{where}")
     if high is not None and bias > high:
-        raise UsageError(f"--bias must be <= {high:g} on {env.name} ({env.bias_meaning}), "
+        raise UsageError(f"--bias must be <= {high:g} on {name} ({d.bias_meaning}), "
                          f"got {bias}{where}")
 
 

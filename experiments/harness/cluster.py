@@ -42,8 +42,6 @@ FATAL = b"Terminating process because the JAX distributed service detected fatal
 # XLA's C++ log lines (glog format), its stack traces after a fatal one, gloo's chatter
 NOISE = re.compile(rb"^([IWEF]\d{4} \d\d:\d\d:\d\d\.\d+ +\d+ \S+:\d+\]|\s+@ +0x|\*\*\* Check "
                    rb"failure|\[Gloo\]|Additional GRPC error|:UNKNOWN:Error received)")
-PPO_ONE_PROCESS = ("PPO runs in one process only (Brax PPO would join every process into one "
-                   "agent): run the PPO baseline as a one-process run")
 PEER_GONE = ("Gloo", "Connection closed by peer", "Connection reset by peer",
              "coordination service", "heartbeat")
 
@@ -99,13 +97,22 @@ def settings(args) -> Optional[dict]:
     return {"coordinator": coord, "num_processes": n, "process_id": pid}
 
 
+def one_process_ppo(several: bool, with_ppo: bool, fix: str) -> None:
+    """The rule, for every script: PPO runs in one process only (Brax PPO would join every
+    process into one agent). Raises UsageError ending in ``fix`` when ``several`` processes
+    would run it (``with_ppo``)."""
+    if several and with_ppo:
+        raise UsageError("PPO runs in one process only (Brax PPO would join every process into "
+                         f"one agent): run the PPO baseline as a one-process run; {fix}")
+
+
 def check(args, is_resume: bool) -> Optional[dict]:
     """Checks the cluster flags against the rest (no JAX); returns ``settings``."""
     cfg = settings(args)
     if cfg is not None and not is_resume and not args.out:
         raise UsageError("several processes need --out (every process must name the same folder)")
-    if cfg is not None and not is_resume and "ppo" in (getattr(args, "methods", None) or ()):
-        raise UsageError(PPO_ONE_PROCESS + "; pass --methods without ppo")
+    one_process_ppo(cfg is not None and not is_resume, "ppo" in (getattr(args, "methods", None) or ()),
+                    "pass --methods without ppo")
     return cfg
 
 
@@ -229,11 +236,11 @@ def _pump(src, dst, seen_fatal: list) -> None:
         dst.flush()
 
 
-def supervise(prog_name: str, script: str, argv: list, out: Optional[str]) -> int:
-    """Runs ``script argv`` as the worker child and returns its exit code; one line where XLA
+def supervise(script: str, path: str, argv: list, out: Optional[str]) -> int:
+    """Runs ``path argv`` as the worker child and returns its exit code; one line where XLA
     aborted it because another process of the run died."""
     env = dict(os.environ, **{CHILD: "1"})
-    child = subprocess.Popen([sys.executable, script, *argv], env=env, stdout=subprocess.PIPE,
+    child = subprocess.Popen([sys.executable, path, *argv], env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, preexec_fn=_die_with_parent)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, f: child.send_signal(s))
@@ -247,8 +254,8 @@ def supervise(prog_name: str, script: str, argv: list, out: Optional[str]) -> in
         p.join(timeout=5)
     if seen_fatal:
         where = (f"the last good checkpoint is in {out}; resume with every process: "
-                 f"python experiments/{prog_name} --resume {out}" if out else "")
-        print(f"{prog_name}: stopped: another process of this run died or the coordinator is "
+                 f"python experiments/{script} --resume {out}" if out else "")
+        print(f"{script}: stopped: another process of this run died or the coordinator is "
               f"gone (JAX's coordination service); {where}", file=sys.stderr, flush=True)
         return 1
     return code if code >= 0 else 128 - code

@@ -3,3 +3,15 @@
 
 class UsageError(Exception):
     """Bad command-line input: reported as one line, exit code 2."""
+
+
+def guard(script: str, body, argv=None) -> int:
+    """Every script's ``main``: ``body(argv)`` (default: the command line), with bad input
+    (a ``UsageError`` from anywhere in it) answered as one line ``SCRIPT: error: ...`` on stderr
+    and exit code 2, never a traceback."""
+    import sys
+    try:
+        return body(sys.argv[1:] if argv is None else list(argv))
+    except UsageError as e:
+        print(f"{script}: error: {e}", file=sys.stderr)
+        return 2

@@ -92,7 +92,7 @@ def write(panel, spec, plan, finished, out):
         "claim": panel.claim, "env": env_name, "scale": spec["scale"],
         "protocol": scale_note(spec, steps_full, first_args.steps),
         "steps": first_args.steps, "seeds": spec["seeds"], "ppo": spec["ppo"],
-        "physics": getattr(first_args, "physics", "mjx"),
+        "physics": first_args.physics,
         "programs": {p.name: {"settings": {k: getattr(a, k) for k in (
             "env", "horizon", "particles", "steps", "eval_every", "eval_episodes",
             "episode_length", "seeds")}, "grid": [g.as_dict() for g in p.grid],

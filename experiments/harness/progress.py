@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
-from harness.errors import UsageError
+from harness.config import SCHEMA, RunConfig
 
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
@@ -65,22 +65,10 @@ def method_order(methods, grid) -> list[str]:
             + (["ppo"] if "ppo" in methods else []))
 
 
-# The progress record's schema version, saved in every checkpoint. 1: runs from before the field;
-# 2: today's. A record of a later version is refused by --resume rather than misread.
-FORMAT = 2
-
-
-def check_format(prog: dict, where: str) -> None:
-    """Raises UsageError for a progress record this code cannot read (a newer schema)."""
-    version = prog.get("format", 1)
-    if not isinstance(version, int) or version > FORMAT:
-        raise UsageError(f"{where}: its checkpoints were written by a newer mpqjax (progress "
-                         f"format {version}; this one reads up to {FORMAT}): resume it with that "
-                         "version")
-
-
-def new_progress(args, grid, has_success) -> dict:
-    return {"format": FORMAT, "args": dict(vars(args)), "grid": [p.as_dict() for p in grid],
+def new_progress(config: RunConfig, grid, has_success) -> dict:
+    """A new run's progress record, schema ``config.SCHEMA`` (what ``harness.config.migrate``
+    reads back, older records too)."""
+    return {"format": SCHEMA, "config": config.to_dict(), "grid": [p.as_dict() for p in grid],
             "methods": {}, "rows": [], "timing": {}, "mpq_history": [], "ppo_done": {},
             "diverged": {}, "ckpt": 0, "has_success": has_success}
 
@@ -113,8 +101,8 @@ def model_steps_total(args, grid) -> float:
 
 
 def mpq_rows(prog):
-    S = prog["args"]["seeds"]
-    seeds = range(prog["args"]["seed"], prog["args"]["seed"] + S)
+    S = prog["config"]["seeds"]
+    seeds = range(prog["config"]["seed"], prog["config"]["seed"] + S)
     rows = []
     for g, point in enumerate(grid_of(prog)):
         key = mpq_key(point)

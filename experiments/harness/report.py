@@ -269,7 +269,7 @@ def _run_panel(ax, results, rows, args, success):
         g = methods[m].get("grid", {})
         label = (f"MPQ(λ), λ {g.get('lambda_0', args.lambda_0):g}→{g.get('lambda_final', args.lambda_final):g}"
                  if m == "mpq" else methods[m]["label"])
-        if m == "mpq" and getattr(args, "lambda_rule", "schedule") == "adaptive":
+        if m == "mpq" and args.lambda_rule == "adaptive":
             label = "MPQ(λ), adaptive λ"
         curves.append((np.array(methods[m]["curve_steps"]), seed_curves(rows, m, key)[1],
                        "tab:blue" if m == "mpq" else f"C{i}", label))
@@ -304,7 +304,7 @@ def plot(results, rows, path, args):
     ax = axes[0, 0]
     _run_panel(ax, results, rows, args, success=False)
     n = args.seeds
-    physics = getattr(args, "physics", "mjx")
+    physics = args.physics
     ax.set_title(f"{results['env']}: b = {args.bias:g}, H = {args.horizon}, K = {args.particles}, "
                  f"{n} seed{'s' if n > 1 else ''} (mean ± s.e.), {physics} physics", fontsize=10)
     if has_success:

@@ -16,7 +16,6 @@ any of that loads.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import signal
@@ -31,8 +30,9 @@ import numpy as np
 from tqdm import tqdm
 
 from harness import cli, cluster, report, store
+from harness.config import SCHEMA, RunConfig
 from harness.errors import UsageError
-from harness.progress import (LABELS, baseline_label, baseline_specs, mpq_key,
+from harness.progress import (LABELS, baseline_label, baseline_specs, grid_of, mpq_key,
                               method_order, model_steps_mpq_block, model_steps_validation,
                               mpq_rows, new_progress, ppo_rows)
 from mpqjax import checkpoint, evaluate, mppi, ppo, sharding, train
@@ -58,7 +58,7 @@ class Session:
     mesh: Any = None
     traj_mesh: Any = None  # several processes: (trajectories, particles) mesh; else None
     resume_step: Optional[int] = None
-    prog_name: str = "run.py"
+    script: str = "run.py"
     resume_root: Optional[str] = None  # the folder --resume is given (a figure's, for its runs)
     show_bars: bool = True
     on_units: Optional[Callable[[float], None]] = None  # a figure's overall progress bar
@@ -164,12 +164,12 @@ def install_signal_handlers(session: Session):
             # os._exit: a raised KeyboardInterrupt printed a traceback, then the interpreter
             # waited for the running XLA program anyway. A checkpoint being written now fails
             # its digest and --resume sets it aside.
-            print(f"{session.prog_name}: {signal.Signals(signum).name} again: stopped now; "
+            print(f"{session.script}: {signal.Signals(signum).name} again: stopped now; "
                   f"resume from the last checkpoint with: {resume_hint(session)}",
                   file=sys.stderr, flush=True)
             exit_now(128 + signum)
         session.stop = signum
-        print(f"\n{session.prog_name}: {signal.Signals(signum).name}: stopping after the current "
+        print(f"\n{session.script}: {signal.Signals(signum).name}: stopping after the current "
               "block (send it again to stop at once; the last checkpoint is kept)",
               file=sys.stderr, flush=True)
 
@@ -178,7 +178,7 @@ def install_signal_handlers(session: Session):
 
 
 def resume_hint(session: Session) -> str:
-    hint = f"python experiments/{session.prog_name} --resume {session.resume_root or session.out}"
+    hint = f"python experiments/{session.script} --resume {session.resume_root or session.out}"
     if cluster.count() > 1:
         hint += (f" (on each of the {cluster.count()} processes, with its --coordinator, "
                  "--num-processes and --process-id)")
@@ -399,7 +399,7 @@ def _check_divergence(session, metrics, step, last):
                        f"checkpoint (env step {last}) is kept in {s.ckpt_dir}; no results were "
                        "written.", 3)
         s.prog["diverged"][key] = {"step": step, "reason": reason}
-        store.say(f"{s.prog_name}: MPQ(λ) {point.label}: Q diverged at env step {step}: {reason}; "
+        store.say(f"{s.script}: MPQ(λ) {point.label}: Q diverged at env step {step}: {reason}; "
                   "its curve continues, marked as diverged")
 
 
@@ -409,9 +409,7 @@ def run_ppo(session: Session):
     validated on the same starts."""
 
     s, args, prog = session, session.args, session.prog
-    # runs written before presets existed used the mpqjax settings
-    preset = getattr(args, "ppo_preset", None) or "mpqjax"
-    config = ppo.preset(preset)
+    config = ppo.preset(args.ppo_preset)
     done = prog["ppo_done"]
     bar = s.bar(args.ppo_steps * len(s.seeds), "PPO")
     bar.update(args.ppo_steps * len(done))
@@ -435,7 +433,7 @@ def run_ppo(session: Session):
                             per_seed_asymptotic=asym,
                             asymptotic_mean=am, asymptotic_se=ase, env_steps=args.ppo_steps,
                             steps_per_s=float(np.mean([r["steps_per_s"] for r in runs])),
-                            settings=dict(config.as_dict(), preset=preset),
+                            settings=dict(config.as_dict(), preset=args.ppo_preset),
                             note="asymptotic = mean of the last 10 validations (the paper's dashed line)")
 
 
@@ -490,7 +488,7 @@ def devices_line() -> str:
     return f"JAX {jax.__version__} devices: {found}{hint}"
 
 
-def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py",
+def open_run(args: RunConfig, grid, out, *, resume_step=None, prog=None, script="run.py",
              show_bars=True, on_units=None, resume_root=None) -> Session:
     """A Session for a checked run: new (``prog`` None: creates ``out``) or resumed."""
     env = cli.make_env(args.env, physics=args.physics)
@@ -498,31 +496,38 @@ def open_run(args, grid, out, *, resume_step=None, prog=None, prog_name="run.py"
     traj_mesh = trajectory_mesh(args, mesh)
     rows = 1 if traj_mesh is None else int(traj_mesh.shape["trajectories"])
     if prog is None:
-        args.processes, args.trajectory_rows = cluster.count(), rows
+        args = args.replace(out=out, processes=cluster.count(), trajectory_rows=rows)
         cluster.barrier("out-checked")  # every process has checked --out before it exists
         if cluster.is_main():
             store.prepare_out(out)
         cluster.barrier("out-made")
-        prog = new_progress(dict_args(args, out), grid, env.success_steps is not None)
+        prog = new_progress(args, grid, env.success_steps is not None)
     else:
-        was = (getattr(args, "processes", 1), getattr(args, "trajectory_rows", 1))
+        was = (args.processes, args.trajectory_rows)
         if was != (cluster.count(), rows):
             raise UsageError(
                 f"--resume {resume_root or out}: the run was started by {was[0]} process(es) "
                 f"splitting its trajectories {was[1]} way(s); resume it the same way (now "
                 f"{cluster.count()} process(es), {rows} way(s)): its checkpoints hold that split")
     s = Session(env=env, args=args, grid=grid, out=out, prog=prog, mesh=mesh,
-                traj_mesh=traj_mesh, resume_step=resume_step, prog_name=prog_name,
+                traj_mesh=traj_mesh, resume_step=resume_step, script=script,
                 show_bars=show_bars and cluster.is_main(), on_units=on_units,
                 resume_root=resume_root)
     setup(s)
     return s
 
 
-def dict_args(args, out):
-    d = dict(vars(args), out=out)
-    d.pop("resume", None)
-    return argparse.Namespace(**d)
+def resume_run(out, *, devices=None, no_progress=False, step=None, script="run.py",
+               **session) -> Session:
+    """The Session of the interrupted run in ``out`` (run.py's --resume, and each program of a
+    figure's): its own settings from its newest good checkpoint (``step`` if the caller has
+    found it), but for the display and, when given, the device count (by default the run's
+    own, so a resumed run repeats its rounding). Raises UsageError."""
+    saved, prog, step = store.load_resume(out, script, step)
+    saved = saved.replace(no_progress=no_progress,
+                          devices=saved.devices if devices is None else devices)
+    return open_run(saved, grid_of(prog), out, resume_step=step, prog=prog,
+                    script=script, **session)
 
 
 def trajectory_mesh(args, particle_mesh):
@@ -530,11 +535,10 @@ def trajectory_mesh(args, particle_mesh):
     process's devices, as many as split the particles: one for --physics c); else None."""
     if cluster.count() == 1:
         return None
-    if "ppo" in args.methods:
-        raise UsageError(cluster.PPO_ONE_PROCESS)
+    cluster.one_process_ppo(True, "ppo" in args.methods, "resume it as one process")
     per_group = 1 if particle_mesh is None else particle_mesh.size
     devices = jax.devices()
-    if getattr(args, "physics", "mjx") == "c":  # C MuJoCo's pool already uses a host's cores
+    if args.physics == "c":  # C MuJoCo's pool already uses a host's cores
         devices = [d for d in devices if d.id == min(e.id for e in devices
                                                      if e.process_index == d.process_index)]
     return sharding.trajectory_mesh(per_group, devices)
@@ -542,7 +546,7 @@ def trajectory_mesh(args, particle_mesh):
 
 def planner_mesh(args):
     """The mesh the particles are split over, or None for one device; raises UsageError."""
-    if getattr(args, "physics", "mjx") == "c":
+    if args.physics == "c":
         if args.devices not in (None, 1):
             raise UsageError(f"--devices {args.devices} splits MJX's particles; with --physics c "
                              "C MuJoCo's thread pool already uses every core (drop --devices)")
@@ -561,14 +565,14 @@ def build_results(session: Session):
     d = s.env.defaults
     methods = {m: prog["methods"][m] for m in method_order(args.methods, s.grid)}
     rows = prog["rows"] + mpq_rows(prog) + ppo_rows(prog)
-    config = dict(prog["args"])
+    config = dict(prog["config"])
     config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
                   filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
                   value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
-    results = {"env": args.env, "task_options": getattr(s.env, "options", None),
+    results = {"schema": SCHEMA, "env": args.env, "task_options": getattr(s.env, "options", None),
                "config": config, "versions": report.versions(),
-               "physics": getattr(args, "physics", "mjx"),
+               "physics": args.physics,
                "machine": dict(report.machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
                "methods": methods, "timing": prog["timing"]}
     if "mppi-true" in methods:

@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import hashlib
 import os
@@ -23,7 +22,7 @@ import shutil
 import sys
 from typing import Optional
 
-from harness import cluster
+from harness import cluster, config
 from harness.errors import UsageError
 
 SUMS = "SHA256SUMS"
@@ -166,7 +165,7 @@ def say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def newest_good_checkpoint(out: str, prog_name: str = "run.py", damaged: Optional[str] = None,
+def newest_good_checkpoint(out: str, script: str = "run.py", damaged: Optional[str] = None,
                            none_ok: bool = False) -> Optional[int]:
     """The newest checkpoint of ``out`` that passes its digest; the ones after it that fail are
     moved to ``damaged`` (default ``out/damaged-checkpoints``), one line each.
@@ -193,13 +192,14 @@ def newest_good_checkpoint(out: str, prog_name: str = "run.py", damaged: Optiona
         if os.path.exists(dest):
             shutil.rmtree(dest)
         shutil.move(checkpoint.step_dir(ckpt_dir, s), dest)
-        say(f"{prog_name}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; {then}")
+        say(f"{script}: checkpoint {s} in {ckpt_dir}: {reason}; moved to {dest}; {then}")
     cluster.barrier("damaged-moved")
     return step
 
 
-def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None):
-    """(settings namespace, progress dict, checkpoint step) of the interrupted run in ``out``.
+def load_resume(out: str, script: str = "run.py", step: Optional[int] = None):
+    """(RunConfig, progress record, checkpoint step) of the interrupted run in ``out``; the
+    record is migrated to today's schema (``config.migrate``), so older runs read as they ran.
 
     A finished run (results sealed) is refused; one whose results fail their digest is rebuilt
     from its last good checkpoint (``step`` if the caller has already found it with
@@ -210,26 +210,15 @@ def load_resume(out: str, prog_name: str = "run.py", step: Optional[int] = None)
         ok, why = sealed(out)
         if ok:
             raise UsageError(f"--resume {out}: that run has finished (results.json exists)")
-        say(f"{prog_name}: {out}: {why}; rebuilding the results from the last good checkpoint")
+        say(f"{script}: {out}: {why}; rebuilding the results from the last good checkpoint")
     if step is None:
-        step = newest_good_checkpoint(out, prog_name)
+        step = newest_good_checkpoint(out, script)
     try:
         prog = checkpoint.restore_metadata(os.path.join(out, "checkpoints"), step)["prog"]
     except Exception as e:  # digest passed but orbax cannot read it: not ours to trust
         raise UsageError(f"--resume {out}: checkpoint {step} cannot be read ({type(e).__name__})")
-    from harness.progress import check_format
-    check_format(prog, f"--resume {out}")
-    return resumed_args(prog["args"]), prog, step
-
-
-def resumed_args(saved: dict) -> argparse.Namespace:
-    """run.py's settings of a checkpointed run: its saved ones over today's defaults (flags
-    added after the run started take their defaults, e.g. --normalize-obs: off), and the
-    settings older runs did not record filled in as those runs ran."""
-    from harness.cli import build_parser
-    args = argparse.Namespace(**dict(vars(build_parser().parse_args([])), **saved))
-    if args.physics is None:  # runs from before --physics were all MJX
-        args.physics = "mjx"
-    if args.ensemble is None:  # runs from before --ensemble: the schedule's single network
-        args.ensemble = 5 if args.lambda_rule == "adaptive" else 1
-    return args
+    try:
+        prog = config.migrate(prog)
+    except UsageError as e:
+        raise UsageError(f"--resume {out}: {e}") from None
+    return config.RunConfig(**prog["config"]), prog, step
