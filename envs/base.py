@@ -69,8 +69,8 @@ class Env(abc.ABC):
     Tasks with a success criterion set ``success_steps`` and ``success_rule``: an episode is a
     success when ``in_success`` holds in ``success_steps`` consecutive steps ("consecutive") or in
     that many steps anywhere in it ("count"); ``None`` means the task reports reward only.
-    ``bias_range`` = (low, high) is the valid range of the bias factor b (low excluded when it
-    would zero a mass; ``None`` = unbounded) and ``bias_meaning`` says what b does, for the CLI.
+    ``bias_range``, ``bias_low_inclusive`` and ``bias_meaning`` (the valid range of the bias
+    factor b and what it does, for the checks and the CLI) come from the task's ``defaults``.
     """
 
     name: str
@@ -83,15 +83,24 @@ class Env(abc.ABC):
     success_steps: Optional[int] = None
     success_rule: str = "consecutive"  # or "count" (mpqjax.evaluate.succeeded)
     substeps: int = 1  # MuJoCo steps per control step (for benchmarks against C MuJoCo)
-    bias_range: tuple[Optional[float], Optional[float]] = (-1.0, None)
-    bias_low_inclusive: bool = False
-    bias_meaning: str = "the planner's masses x (1 + b)"
     physics: str = "mjx"  # "mjx" (MJX-JAX) or "c" (C MuJoCo through mpqjax.c_physics)
     c_fields: tuple[str, ...] = ()  # mjx.Model fields make_models may change (sent to C)
     _c: Any = None  # the mpqjax.c_physics.CPhysics of physics="c"
     cpu_physics: str = "c"  # the faster backend on a CPU (benchmarks/protocol.py): the CLI's default
     physics_backends: tuple[str, ...] = PHYSICS  # the backends this task can run on
     cost_scale: float = 1e-6  # a typical |cost| per step: the floor of the divergence bound
+
+    @property
+    def bias_range(self) -> tuple[Optional[float], Optional[float]]:
+        return self.defaults.bias_range
+
+    @property
+    def bias_low_inclusive(self) -> bool:
+        return self.defaults.bias_low_inclusive
+
+    @property
+    def bias_meaning(self) -> str:
+        return self.defaults.bias_meaning
 
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)

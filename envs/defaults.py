@@ -32,6 +32,11 @@ class TaskDefaults:
     ppo_steps: int
     ppo_eval_every: int
     ppo_preset: str = "mpqjax"  # a key of mpqjax.ppo.PRESETS
+    # what the bias factor b does to the planner's model, and its valid range (low, high; None
+    # = unbounded; low excluded unless bias_low_inclusive, as where it would zero a mass)
+    bias_meaning: str = "the planner's masses x (1 + b)"
+    bias_range: tuple = (-1.0, None)
+    bias_low_inclusive: bool = False
 
 
 CARTPOLE = TaskDefaults(
@@ -39,7 +44,8 @@ CARTPOLE = TaskDefaults(
     filter_coeffs=(1.0, 0.0, 0.0), step_size=1.0, discount=0.99,
     buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
     total_steps=100_000, eval_every=4000, eval_episodes=30,
-    ppo_steps=20_000_000, ppo_eval_every=40_000)
+    ppo_steps=20_000_000, ppo_eval_every=40_000,
+    bias_meaning="the planner's cart and pole masses x (1 + b)")
 
 # peg with a noisy target sensor (b = -1: the planner's target at its reading); peg-mass and
 # peg-v0 differ only where named in TASKS
@@ -48,14 +54,18 @@ PEG = TaskDefaults(
     filter_coeffs=(0.25, 0.8, 0.0), step_size=0.9, discount=0.99,
     buffer_size=3000, batch_size=64, bias=-1.0,
     lambda_0=1.0, lambda_final=0.85, total_steps=75_000, eval_every=3000,
-    eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000)
+    eval_episodes=30, ppo_steps=20_000_000, ppo_eval_every=40_000,
+    bias_meaning="the planner's cost target sits at hole + (-b)(reading - hole); -1 = "
+                 "noiseless-sensor model, 0 = exact target",
+    bias_range=(-1.0, 0.0), bias_low_inclusive=True)
 
 PEN = TaskDefaults(
     horizon=32, particles=100, variance=0.3, temperature=0.15,
     filter_coeffs=(0.25, 0.8, 0.0), step_size=1.0, discount=0.99,
     buffer_size=3000, batch_size=64, bias=1.0, lambda_0=1.0, lambda_final=0.85,
     total_steps=75_000, eval_every=3000, eval_episodes=30,
-    ppo_steps=20_000_000, ppo_eval_every=40_000)
+    ppo_steps=20_000_000, ppo_eval_every=40_000,
+    bias_meaning="the planner's pen mass, inertia and friction x (1 + b)")
 
 PEG_EPISODE_LENGTH = 75
 
@@ -64,7 +74,9 @@ TASKS = {
     "cartpole": (CARTPOLE, 100),
     "peg": (PEG, PEG_EPISODE_LENGTH),
     "peg-v0": (PEG, PEG_EPISODE_LENGTH),
-    "peg-mass": (dataclasses.replace(PEG, bias=1.0), PEG_EPISODE_LENGTH),  # a wrong peg mass x 2
+    "peg-mass": (dataclasses.replace(  # a wrong peg mass x 2
+        PEG, bias=1.0, bias_meaning="the planner's peg mass and inertia x (1 + b)",
+        bias_range=(-1.0, None), bias_low_inclusive=False), PEG_EPISODE_LENGTH),
     "pen": (PEN, 75),
 }
 
@@ -87,3 +99,14 @@ def help_text(field: str) -> str:
     if len(groups) == 1:
         return f"[task: {next(iter(groups))}]"
     return "[task: " + "; ".join(f"{', '.join(n)} {v}" for v, n in groups.items()) + "]"
+
+
+def bias_help() -> str:
+    """``--bias``'s help: what b means on each task, its range and default."""
+    def span(d):
+        low, high = d.bias_range
+        if high is None:
+            return f"b {'>=' if d.bias_low_inclusive else '>'} {low:g}"
+        return f"b in {'[' if d.bias_low_inclusive else '('}{low:g}, {high:g}]"
+    return "; ".join(f"{name}: {d.bias_meaning}, {span(d)} [{d.bias:g}]"
+                     for name, (d, _) in TASKS.items() if name != "peg-v0")

@@ -167,14 +167,6 @@ class PegInsertion(Env):
         self.c_fields = () if bias == "sensor" else ("body_mass", "body_inertia",
                                                      "body_subtreemass")
         self.name = name or ("peg" if bias == "sensor" else "peg-mass")
-        if bias == "sensor":
-            self.bias_range = (-1.0, 0.0)
-            self.bias_low_inclusive = True
-            self.bias_meaning = ("the planner's cost target sits at hole + (-b)(reading - hole); "
-                                 "-1 = noiseless-sensor model, 0 = exact target")
-        else:
-            self.bias_range = (-1.0, None)
-            self.bias_meaning = "the planner's peg mass and inertia x (1 + b)"
         self.defaults = task_defaults.TASKS["peg" if bias == "sensor" else "peg-mass"][0]
         self.mj_model = mujoco.MjModel.from_xml_path(self.geometry.xml)
         mjx_model = self._mjx_model()

@@ -181,7 +181,6 @@ class InHandPen(Env):
     success_steps = 21  # DAPG: more than 20 steps with the goal achieved
     success_rule = "count"
     substeps = SUBSTEPS
-    bias_meaning = "the planner's pen mass, inertia and friction x (1 + b)"
     action_low = -np.ones(24, np.float32)
     action_high = np.ones(24, np.float32)
     defaults, episode_length = task_defaults.TASKS["pen"]

@@ -89,7 +89,6 @@ class PlaygroundTask(Env):
     cpu_physics = "mjx"
     physics_backends = ("mjx",)
     cost_scale = 1.0  # dm_control rewards are in [0, 1] per step; the first ones are near 0
-    bias_meaning = "the planner's body masses and inertias x (1 + b)"
 
     def __init__(self, env_name: str, physics: str = "mjx", fields: tuple = BIASED_FIELDS,
                  config_overrides: dict | None = None):
@@ -133,7 +132,8 @@ class PlaygroundTask(Env):
             buffer_size=1500, batch_size=64, bias=-0.5, lambda_0=1.0, lambda_final=0.75,
             total_steps=100_000, eval_every=5000, eval_episodes=10,
             # Playground's tuned PPO and its budget (60.9M steps, validated every 2 iterations)
-            ppo_steps=ppo_budget[0], ppo_eval_every=ppo_budget[1], ppo_preset="playground")
+            ppo_steps=ppo_budget[0], ppo_eval_every=ppo_budget[1], ppo_preset="playground",
+            bias_meaning="the planner's body masses and inertias x (1 + b)")
         self._init_physics(physics, self.mj_model)
 
     @property

@@ -128,7 +128,9 @@ class TrainConfig:
 
 
 class HParams(NamedTuple):
-    """Traced floats of a run (all scalars except filter_coeffs [3])."""
+    """Traced floats of a run (all scalars except filter_coeffs [3]). ``bias`` is what the
+    task's ``make_models(nominal, bias)`` takes: the paper's scalar b, or any pytree of floats
+    (``mpqjax.task.with_model_error``)."""
 
     lambda_0: jax.Array
     lambda_final: jax.Array
@@ -146,8 +148,9 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
                  bias=-0.5, env: Any = None) -> HParams:
     """HParams from Python numbers (defaults: the paper's cartpole), range-checked.
 
-    The bias factor is checked against ``env.bias_range`` when ``env`` is given (each task says
-    what b means), else against (-1, inf) (masses x (1 + b) stay positive).
+    A scalar bias factor is checked against ``env.bias_range`` when ``env`` is given (each task
+    says what b means), else against (-1, inf) (masses x (1 + b) stay positive); a pytree of
+    parameters (a ``task.with_model_error`` task's) is passed on as float32 arrays, unchecked.
     Raises ValueError naming the field and its allowed range.
     """
     check = check_range
@@ -158,9 +161,10 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
     check("temperature", temperature, 0.0, low_open=True)
     check("variance", variance, 0.0, low_open=True)
     check("learning_rate", learning_rate, 0.0, low_open=True)
-    if env is None:
+    scalar = jax.tree_util.treedef_is_leaf(jax.tree_util.tree_structure(bias))
+    if scalar and env is None:
         check("bias", bias, -1.0, low_open=True)
-    else:
+    elif scalar and hasattr(env, "bias_range"):
         low, high = env.bias_range
         check("bias", bias, low, high, low_open=not env.bias_low_inclusive)
     if len(tuple(filter_coeffs)) != 3:
@@ -173,7 +177,7 @@ def make_hparams(*, lambda_0=1.0, lambda_final=0.75, discount=0.99, temperature=
     f32 = jnp.float32
     return HParams(*(jnp.asarray(v, f32) for v in (
         lambda_0, lambda_final, discount, temperature, variance, step_size, filter_coeffs,
-        learning_rate, bias)))
+        learning_rate)), jax.tree.map(lambda v: jnp.asarray(v, f32), bias))
 
 
 class Transition(NamedTuple):

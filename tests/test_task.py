@@ -43,3 +43,43 @@ def test_missing_members_and_bad_bounds_are_named():
     env.action_low = np.zeros(2)
     with pytest.raises(ValueError, match=r"action_low has shape \(2,\)"):
         task.check(env)
+
+
+def _mass_error(nominal, p):
+    """The paper's model error written as a user's: masses and inertia x p["scale"]."""
+    return nominal.tree_replace({f: getattr(nominal, f) * p["scale"]
+                                 for f in ("body_mass", "body_inertia", "body_subtreemass")})
+
+
+def test_a_model_error_function_of_traced_parameters_is_the_papers_case_generalised():
+    """with_model_error(cartpole, f) with f the (1 + b) scaling gives the task's own biased
+    model exactly, the true world untouched; its parameters travel in HParams as a float32
+    pytree, and a sweep over them compiles once."""
+    import jax
+    import mpqjax.envs as envs
+    env = envs.make("cartpole", physics="mjx")
+    wrapped = task.with_model_error(env, _mass_error)
+    assert isinstance(wrapped, task.Task) and wrapped.action_dim == env.action_dim
+    hp = train.make_hparams(bias={"scale": 0.5}, env=wrapped)
+    assert hp.bias["scale"].dtype == np.float32
+    nominal = env.nominal_model()
+    fn = jax.jit(wrapped.make_models)
+    true, biased = fn(nominal, hp.bias)
+    _, paper = env.make_models(nominal, -0.5)
+    for f in ("body_mass", "body_inertia", "body_subtreemass"):
+        np.testing.assert_array_equal(getattr(biased, f), getattr(paper, f))
+        np.testing.assert_array_equal(getattr(true, f), getattr(nominal, f))
+    fn(nominal, train.make_hparams(bias={"scale": 2.0}).bias)
+    assert fn._cache_size() == 1
+
+
+def test_a_model_error_c_physics_would_not_see_is_refused():
+    import jax.numpy as jnp
+    import mpqjax.envs as envs
+    env = envs.make("cartpole", physics="c")
+    friction = lambda nominal, p: nominal.tree_replace(  # noqa: E731
+        {"geom_friction": nominal.geom_friction * p})
+    with pytest.raises(ValueError, match="changes geom_friction, which C physics does not"):
+        task.with_model_error(env, friction).make_models(env.nominal_model(), jnp.float32(2.0))
+    task.with_model_error(env, _mass_error).make_models(env.nominal_model(),
+                                                        {"scale": jnp.float32(2.0)})
