@@ -60,7 +60,7 @@ step() {  # step NAME LIMIT_S COMMAND...: runs it under its limit, logs it, reco
 }
 
 step devices "$DEVICES_S" python -c "import jax; print(jax.__version__, jax.default_backend(), jax.devices())"
-step tests "$TESTS_S" python -m pytest -q -x "${tests[@]}"
+step tests "$TESTS_S" pytest -q -x "${tests[@]}"
 step protocol-cartpole "$BENCH_S" python benchmarks/protocol.py --env cartpole --physics mjx \
   "${bench[@]}" --out "$out/protocol-cartpole-mjx.json"
 step protocol-peg "$BENCH_S" python benchmarks/protocol.py --env peg --physics "$peg_physics" \

@@ -21,18 +21,6 @@ Modules (one concept each):
   envs        the tasks (installed from the top-level ``envs/`` folder)
 """
 
-import os as _os
-
-# The tasks live in the repository's top-level envs/ folder and install as mpqjax.envs. When this
-# package is imported straight from a source checkout (the repository root on sys.path, as with
-# `python -m pytest` or `python -c` there), that mapping is not in effect: point mpqjax.envs at
-# the checkout's envs/ so the source tree and the installed package behave the same.
-_root = _os.path.dirname(_os.path.dirname(_os.path.abspath(__file__)))
-if (not _os.path.isdir(_os.path.join(__path__[0], "envs"))
-        and _os.path.isfile(_os.path.join(_root, "envs", "__init__.py"))
-        and _os.path.isfile(_os.path.join(_root, "pyproject.toml"))):
-    __path__.append(_root)
-
 import importlib as _importlib
 
 __version__ = "0.1.0"
