@@ -84,16 +84,73 @@ def _adaptive_cost(variant: str) -> list:
 BENCH["adaptive-cartpole"] = (("results/benchmarks/protocol-cartpole-adaptive.json",),
                               _adaptive_cost("one"))
 BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",), _adaptive_cost("c"))
+# Benchmark tables whose rows come from different files (a row each): the header, then per row
+# (JSON file, index into its "rows" or None for the file's own fields, the row's cells); a
+# row's names are the file's top-level fields and then the row's
+_C_CMD = "`python benchmarks/task_step.py --envs peg --variants c --repeats {repeats}`"
+_PROTOCOL = "results/benchmarks/protocol-peg-c-replay.json"
+BENCH_ROWS = {
+    "physics-on-cpu": (
+        ["what is timed", "ours", "replayed physics", "ratio (target)", "over the generic floor",
+         "command"],
+        [("results/benchmarks/task_step-peg-c-replay.json", 0, [
+            "{env} planning batch, K = {particles}, H = {horizon}", "{c_ms:.1f} ms",
+            "{c_replay_ms:.1f} ms", "{c_over_c_replay:.2f}x (1.3x)", "{c_over_c_2t:.2f}x",
+            _C_CMD]),
+         ("results/benchmarks/task_step-peg-c-replay2.json", 0, [
+             "the same, again later", "{c_ms:.1f} ms", "{c_replay_ms:.1f} ms",
+             "{c_over_c_replay:.2f}x (1.3x)", "{c_over_c_2t:.2f}x", "`... --repeats {repeats}`"]),
+         ("results/benchmarks/task_step-peg-pen-replay.json", 0, [
+             "the same, round-robin with MJX", "{c_ms:.1f} ms", "{c_replay_ms:.1f} ms",
+             "{c_over_c_replay:.2f}x (1.3x)", "{c_over_c_2t:.2f}x",
+             "`python benchmarks/task_step.py --envs peg pen --variants c mjx --repeats {repeats}`"]),
+         ("results/benchmarks/task_step-peg-pen-replay.json", 1, [
+             "{env} planning batch, K = {particles}, H = {horizon}", "{c_ms:.1f} ms",
+             "{c_replay_ms:.1f} ms", "{c_over_c_replay:.2f}x (1.3x)", "{c_over_c_2t:.2f}x",
+             "(same run)"]),
+         ("results/benchmarks/c_backend_parts-peg-replay.json", None, [
+             "{env} planning batch as the training program calls it (10 batches in one compiled "
+             "`lax.scan`, the model an argument), per batch", "{ms['rollout_in_scan']:.1f} ms",
+             "{ms['pool']:.1f} ms", "{over_pool['rollout_in_scan']:.2f}x (1.3x)",
+             "{over_floor_2t['rollout_in_scan']:.2f}x",
+             "`python benchmarks/c_backend_parts.py --env {env} --repeats {repeats}`"]),
+         (_PROTOCOL, 0, [
+             "{env} training program, one real step of {seeds} seeds (plan, act, store, update)",
+             "{c_step_ms:.1f} ms", "{c_replay_floor_step_ms:.1f} ms",
+             "{c_step_over_replay_floor:.2f}x (1.5x)", "{c_step_over_floor:.2f}x",
+             "`python benchmarks/protocol.py --env peg --seeds 3 --physics c --scan-steps 50 "
+             "--repeats 3 --eval-episodes 10`"]),
+         (_PROTOCOL, 0, [
+             "one 10-episode validation of the {seeds} seeds", "{c_validation_s:.1f} s",
+             "{c_replay_floor_validation_s:.1f} s", "{c_validation_over_replay_floor:.2f}x", "",
+             "(same run)"]),
+         (_PROTOCOL, 0, [
+             "the paper's {env} protocol (75k steps, 26 validations), predicted",
+             "{c_protocol_predicted_s / 60:.1f} min",
+             "{c_protocol_predicted_s / c_protocol_over_replay_floor / 60:.1f} min",
+             "{c_protocol_over_replay_floor:.2f}x (1.5x)", "{c_protocol_over_floor:.2f}x",
+             "(same run)"])]),
+}
 CELL = re.compile(r"\{([^{}:]+)(?::([^{}]*))?\}")
 
 
 def bench_markdown(name: str) -> str:
-    """The benchmark table ``BENCH[name]`` from its JSON file's rows."""
+    """The benchmark table ``BENCH[name]`` (or ``BENCH_ROWS[name]``) from its JSON files."""
     import json
-    paths, columns = BENCH[name]
-    rows = [r for path in paths for r in json.load(open(os.path.join(ROOT, path)))["rows"]]
     cell = lambda template, row: CELL.sub(  # noqa: E731
         lambda m: format(eval(m.group(1), {}, dict(row)), m.group(2) or ""), template)
+    if name in BENCH_ROWS:
+        header, specs = BENCH_ROWS[name]
+        lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+        for path, index, cells in specs:
+            data = json.load(open(os.path.join(ROOT, path)))
+            names = {k: v for k, v in data.items() if k != "rows"}
+            if index is not None:
+                names.update(data["rows"][index])
+            lines.append("| " + " | ".join(cell(t, names) for t in cells) + " |")
+        return "\n".join(lines) + "\n"
+    paths, columns = BENCH[name]
+    rows = [r for path in paths for r in json.load(open(os.path.join(ROOT, path)))["rows"]]
     lines = ["| " + " | ".join(h for h, _ in columns) + " |",
              "|" + " --- |" * len(columns)]
     lines += ["| " + " | ".join(cell(t, row) for _, t in columns) + " |" for row in rows]

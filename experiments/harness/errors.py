@@ -1,4 +1,7 @@
-"""The one exception the harness's checks raise (a leaf module: every other imports it)."""
+"""The one exception the harness's checks raise, and the guard every script's ``main`` runs its
+body in (a leaf module: every other imports it)."""
+
+import sys
 
 
 class UsageError(Exception):
@@ -9,7 +12,6 @@ def guard(script: str, body, argv=None) -> int:
     """Every script's ``main``: ``body(argv)`` (default: the command line), with bad input
     (a ``UsageError`` from anywhere in it) answered as one line ``SCRIPT: error: ...`` on stderr
     and exit code 2, never a traceback."""
-    import sys
     try:
         return body(sys.argv[1:] if argv is None else list(argv))
     except UsageError as e:

@@ -226,7 +226,6 @@ def run_methods(session: Session) -> None:
     prog["timing"]["wall_s"] = session.wall_time()
 
 
-# ------------------------------------------------------------------------- work units (ETA)
 # ------------------------------------------------------------------------- MPPI baselines
 def run_mppi(session: Session, baselines):
     """The MPPI baselines as one program: the planner without Q, vmapped over the planner's bias
