@@ -1,7 +1,11 @@
 """The experiments' commands as the tests start them: their paths, the environment that points
 them at the tests' persistent compilation cache (tests/.jax_cache, or $MPQJAX_TEST_CACHE), so a
 subprocess reuses what the suite compiled before, and the tiny run the reliability tests
-interrupt, resume and compare (FLAGS; conftest's ``uninterrupted`` is its reference)."""
+interrupt, resume and compare (FLAGS; conftest's ``uninterrupted`` is its reference).
+
+Snippets run as ``python -P -c``: without -P the working directory (the checkout) would come
+first on sys.path, and its ``mpqjax/`` (without ``envs``, which installs from the top-level
+folder) would shadow the installed package the tests are meant to import."""
 
 import json
 import os
@@ -72,6 +76,6 @@ time.sleep(600)
 def hold_folder(path):
     """A process that holds ``path`` (``store.claim``) until killed; returns once it does."""
     code = HOLD.format(experiments=EXPERIMENTS, path=path)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-P", "-c", code], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "held"
     return proc

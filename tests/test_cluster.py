@@ -121,7 +121,7 @@ def test_imports_write_nothing_without_warp_lang():
             "import mpqjax.train, mpqjax.brax_env, mpqjax.ppo, mpqjax.envs\n"
             "mpqjax.envs.make('cartpole')\n"
             "import mujoco.mjx.warp as w; assert not w.WARP_INSTALLED\n")
-    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+    r = subprocess.run([sys.executable, "-P", "-c", code], env=commands.env(), capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout == ""

@@ -36,7 +36,7 @@ def _run(page, code, capsys, tmp_path):
     """Runs one block; a block that sets JAX's device count runs in a fresh interpreter (outside
     the checkout, so that it imports the installed package as a user's would)."""
     if "use_cpu_cores(" in code:
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
                            cwd=tmp_path, timeout=600)
         assert r.returncode == 0, r.stderr[-3000:]
         return r.stdout.split()
@@ -73,7 +73,7 @@ def test_python_block_runs(page, index, code, capsys, tmp_path):
 
 def _build(root, out):
     # not -q: mkdocs' quiet mode also stops strict mode from counting the warnings
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(out)],
+    return subprocess.run([sys.executable, "-P", "-m", "mkdocs", "build", "--strict", "-d", str(out)],
                           capture_output=True, text=True, cwd=root, timeout=600,
                           env=dict(os.environ, NO_MKDOCS_2_WARNING="1"))
 

@@ -46,7 +46,8 @@ def _run_with(tmp_path, module, func, error, after=0):
     (hook_dir / "sitecustomize.py").write_text(
         HOOK.format(module=module, func=func, error=error, after=after))
     env = commands.env()
-    env["PYTHONPATH"] = str(hook_dir) + os.pathsep + env.get("PYTHONPATH", "")
+    # no empty entry: one would stand for the working directory, the checkout (commands.py)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(hook_dir), env.get("PYTHONPATH")) if p)
     # as a user runs it: libraries imported by this test process may have set XLA's log level
     env.pop("TF_CPP_MIN_LOG_LEVEL", None)
     out = tmp_path / "run"

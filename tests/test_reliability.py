@@ -115,7 +115,7 @@ def test_second_signal_handler_exits_with_one_line():
     block, the second exits at once (128 + signum) with one line that says how to resume; it
     used to raise KeyboardInterrupt: a traceback, then a wait for the running XLA program."""
     code = SECOND_SIGNAL.format(experiments=EXPERIMENTS)
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
     done = time.time()
     assert r.returncode == 143, r.stderr
     t0 = float(r.stderr.split("signalled at ", 1)[1].split()[0])

@@ -58,7 +58,7 @@ def test_the_input_checking_modules_load_no_jax():
             "heavy = [m for m in ('jax', 'mujoco', 'numpy') if m in sys.modules]\n"
             "assert not heavy, heavy\n") % (commands.EXPERIMENTS,
                                             ", ".join("harness." + m for m in LIGHT))
-    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+    r = subprocess.run([sys.executable, "-P", "-c", code], env=commands.env(), capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
 
@@ -79,7 +79,7 @@ def test_plain_input_errors_are_answered_before_jax_loads():
             "    assert run.main(argv) == 2, argv\n"
             "heavy = [m for m in ('jax', 'mujoco', 'numpy') if m in sys.modules]\n"
             "assert not heavy, heavy\n") % (commands.RUN, cases)
-    r = subprocess.run([sys.executable, "-c", code], env=commands.env(), capture_output=True,
+    r = subprocess.run([sys.executable, "-P", "-c", code], env=commands.env(), capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stderr.strip().splitlines()
