@@ -236,7 +236,7 @@ def parse_args(argv):
 
 def print_list():
     for p in panels.PANELS.values():
-        n = sum(len(pr.grid) for pr in p.programs)
+        n = sum(len(pr.grid) for pr in p.programs if "mpq" in pr.methods)
         print(f"{p.name:<18} {p.paper:<12} {p.observation:<7} {p.env:<9} "
               f"{len(p.programs)} program(s), {n} curve(s)")
         print(f"{'':<18} {p.claim}")
@@ -438,8 +438,11 @@ def do_table(args, argv) -> int:
     except RuntimeError as e:
         raise cli.UsageError(f"--table {e}") from None
     print(figure_report.markdown(results), end="")
-    if getattr(panels.PANELS.get(results["figure"]), "kind", None) == "hk-grid":
+    kind = getattr(panels.PANELS.get(results["figure"]), "kind", None)
+    if kind == "hk-grid":
         print("\n" + figure_report.hk_markdown(results), end="")
+    if kind == "suite":
+        print("\n" + figure_report.suite_markdown(results), end="")
     if args.every:
         print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
     return 0

@@ -36,7 +36,7 @@ def test_every_panel_builds_and_passes_the_input_checks(name, scale):
         args = figures.program_args(panel, p, spec, None, True)
         assert args.steps % args.eval_every == 0 and args.steps >= args.eval_every
         if scale == 1.0:
-            assert args.steps == (100_000 if panel.env == "cartpole" else 75_000)
+            assert args.steps == (100_000 if panel.env in ("cartpole", "playground") else 75_000)
         for point in p.grid:
             assert 0.0 <= point.lambda_final <= point.lambda_0 <= 1.0
 
@@ -212,3 +212,49 @@ def test_off_scale_bottom_cuts_only_isolated_outliers():
     # a diverged curve that stays low is many low points close together: it stays in range
     assert report.off_scale_bottom(curves + [-5e4, -5.1e4, -5.2e4]) is None
     assert report.off_scale_bottom([-1e4, -1.0]) is None  # too few points to judge
+
+
+def test_the_dmc_suite_tabulates_and_draws_beside_the_published_curves(tmp_path):
+    """Two tasks of the suite from made-up finished runs: one table row per task with our
+    methods at H = 8 and 32 and the published numbers at 100k of their agent steps (TD-MPC2's
+    cartpole-swingup: 839.4 ± 24.9, the number its repository's csv gives over its 3 seeds), and
+    a figure with a panel per task and the normalised-score bars."""
+    import types
+    from harness import figure_report, parts, published, report
+    panel = panels.PANELS["dmc"]
+    progs = parts.select(panel.programs, ["cartpole-swingup", "reacher-hard"])
+    assert [p.name for p in progs] == ["cartpole-swingup-h8", "cartpole-swingup-h32",
+                                       "reacher-hard-h8", "reacher-hard-h32"]
+    plan, finished = [], {}
+    for i, p in enumerate(progs):
+        args = types.SimpleNamespace(horizon=int(p.name.rsplit("-h", 1)[1]), particles=60,
+                                     eval_episodes=10, env=p.settings["env"])
+        plan.append((p, args))
+        methods = {"mppi-true": report.summarize("MPPI (true model)", [[500.0 + i]] * 3, [0],
+                                                 planner_bias=0.0),
+                   "mppi-biased": report.summarize("MPPI (biased model)", [[100.0]] * 3, [0],
+                                                   planner_bias=-0.5)}
+        rows = []
+        if "mpq" in p.methods:
+            curve = [[10.0, 400.0, 700.0 + s] for s in range(3)]
+            methods["mpq:" + p.grid[0].label] = report.summarize(
+                "MPQ(λ), " + p.grid[0].label, curve, [0, 50000, 100000])
+            rows = [{"method": "mpq:" + p.grid[0].label, "seed": s, "env_step": st,
+                     "reward": curve[s][j]} for s in range(3)
+                    for j, st in enumerate([0, 50000, 100000])]
+        finished[p.name] = ({"methods": methods}, rows)
+    results = {"summary": figure_report.summary_rows(plan, finished), "steps": 100000,
+               "protocol": "made up", "seeds": 3, "physics": "mjx", "env": "playground"}
+    text = figure_report.suite_markdown(results)
+    lines = text.splitlines()
+    assert lines[0].startswith("| task | MPQ(λ), H = 8 | MPPI true, H = 8 | MPPI biased, H = 8 "
+                               "| MPPI true, H = 32 | MPPI biased, H = 32 | TD-MPC2")
+    swing = next(l for l in lines if l.startswith("| cartpole-swingup |"))
+    assert ("| 701.0 ± 0.6 | 500.0 ± 0.0 | 100.0 ± 0.0 | 501.0 ± 0.0 | 100.0 ± 0.0 | 839.4 ± 24.9 |"
+            in swing)
+    tdmpc2 = published.summary("cartpole-swingup")["TD-MPC2"]
+    assert tdmpc2[0][0] == 100000 and published.control_steps(tdmpc2[0][0]) == 200000
+    assert "200,000 control steps" in text
+    path = str(tmp_path / "suite.png")
+    figure_report.draw(panel, results, plan, finished, path)
+    assert os.path.getsize(path) > 20000

@@ -11,6 +11,7 @@ One module per concern, each importing only modules above it (none of them loads
 - ``progress``: the progress record every checkpoint saves, grid points, method keys, curve rows;
 - ``store``: output folders, checkpoints (with digests) and resume;
 - ``report``: results.json, curves.csv, plots and the printed table;
+- ``published``: published learning curves to set beside ours (JSON only);
 - ``panels``: the paper's figures as programs of runs;
 - ``figure_report``, ``parts``: a figure's files, and the merge of its parts;
 - ``runner``: running the methods (MPPI baselines, MPQ(λ) over seeds or a traced grid, PPO);

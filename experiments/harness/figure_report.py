@@ -10,7 +10,7 @@ import csv
 import json
 import os
 
-from harness import report, store
+from harness import published, report, store
 
 FIELDS = ["program"] + report.CSV_FIELDS  # a figure's curves.csv: its programs' rows, named
 NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "val_ess",
@@ -79,7 +79,7 @@ def write(panel, spec, plan, finished, out):
     first_args = plan[0][1]
     import mpqjax.envs as envs
     env_name = spec.get("env") or panel.env
-    steps_full = envs.make(env_name).defaults.total_steps
+    steps_full = envs.make(first_args.env).defaults.total_steps  # a suite's: its first task's
     timing = {"compile_s": 0.0, "run_s": 0.0, "wall_s": 0.0}
     for name, (res, _) in finished.items():
         t = res["timing"]
@@ -124,6 +124,8 @@ def draw(panel, results, plan, finished, path):
     import matplotlib.pyplot as plt
     if panel.kind == "hk-grid":
         fig = _draw_hk(panel, results, plan, finished, plt)
+    elif panel.kind == "suite":
+        fig = _draw_suite(panel, results, plan, finished, plt)
     else:
         fig = _draw_curves(panel, results, plan, finished, plt)
     fig.tight_layout()
@@ -300,6 +302,130 @@ def hk_markdown(results) -> str:
              "|" + " --- |" * (len(ks) + 1)]
     lines += ["| " + " | ".join([f"H = {h}"] + [cell(h, k) for k in ks]) + " |" for h in hs]
     return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------- a suite of tasks
+PUBLISHED_STYLE = {"TD-MPC2": ("black", "s"), "DreamerV3": ("tab:orange", "^"),
+                   "SAC": ("tab:gray", "D")}
+
+
+def suite_tasks(results) -> list:
+    """[(task, {column: summary row})] of a suite figure, in the panel's order: each task's
+    MPQ(λ) and MPPI at the short horizon and MPPI at the long one (the grid point names the
+    task; columns "mpq", "mppi-true:H", "mppi-biased:H")."""
+    tasks = {}
+    for r in results["summary"]:
+        task = r["program"].rsplit("-h", 1)[0]
+        column = "mpq" if r["method"].startswith("mpq") else f"{r['method']}:{r['horizon']}"
+        tasks.setdefault(task, {})[column] = r
+    return list(tasks.items())
+
+
+def suite_markdown(results) -> str:
+    """A suite figure as one table: per task our final rewards (mean ± s.e. over seeds at the
+    run's last validation) and the published ones at 100k of their agent steps (200k control
+    steps), labelled as theirs."""
+    data = published.load()
+    pm = lambda m, s: "" if m is None else (f"{m:.1f} ± {s:.1f}" if s is not None else f"{m:.1f}")  # noqa: E731
+    tasks = suite_tasks(results)
+    horizons = sorted({int(c.split(":")[1]) for _, cols in tasks for c in cols if ":" in c})
+    ours = [("mpq", f"MPQ(λ), H = {horizons[0]}")] + [
+        (f"{m}:{h}", f"MPPI {'true' if m == 'mppi-true' else 'biased'}, H = {h}")
+        for h in horizons for m in ("mppi-true", "mppi-biased")]
+    head = ["task"] + [label for _, label in ours] + [f"{m} (published)" for m in
+                                                     published.METHODS]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for task, cols in tasks:
+        cells = [task] + [pm(cols[c]["final_mean"], cols[c]["final_se"]) if c in cols else ""
+                          for c, _ in ours]
+        theirs = published.summary(task, data)
+        cells += [pm(*theirs[m][0][1:]) if m in theirs else "not in the copy read"
+                  for m in published.METHODS]
+        lines.append("| " + " | ".join(cells) + " |")
+    steps = results["steps"]
+    lines.append("")
+    lines.append(f"Ours: {steps:,} control steps of training (each env step of a Playground task "
+                 "is one control step), validation episodes of 1000 control steps. Published: "
+                 f"{data['steps'][0]:,} of their agent steps = "
+                 f"{published.control_steps(data['steps'][0]):,} control steps (action repeat "
+                 "2), from github.com/nicklashansen/tdmpc2 (experiments/data/dmc_published.json "
+                 "names each file and commit); their numbers, not run here.")
+    return "\n".join(lines) + "\n"
+
+
+def _draw_suite(panel, results, plan, finished, plt):
+    """A panel per task (MPQ(λ) over training, MPPI dashed, the published curves' points on the
+    same control-step axis), and the final rewards of every method on every task / 1000
+    (dm_control's maximum return) as grouped bars."""
+    import numpy as np
+    data = published.load()
+    tasks = suite_tasks(results)
+    ncol = 4
+    nrow = -(-len(tasks) // ncol)
+    fig = plt.figure(figsize=(4.6 * ncol, 3.6 * nrow + 4.2), dpi=110)
+    grid = fig.add_gridspec(nrow + 1, ncol, height_ratios=[1.0] * nrow + [1.15])
+    lines = {"mppi-true": "tab:green", "mppi-biased": "tab:red"}
+    for i, (task, cols) in enumerate(tasks):
+        ax = fig.add_subplot(grid[i // ncol, i % ncol])
+        short = [r for c, r in cols.items() if c == "mpq"]
+        for r in short:
+            _, rows = finished[r["program"]]
+            x, y = report.seed_curves(rows, r["method"])
+            report.band(ax, x, y, "tab:blue", f"MPQ(λ), H = {r['horizon']}")
+        for c, r in cols.items():
+            if c == "mpq" or r["final_mean"] is None:
+                continue
+            method, h = c.split(":")
+            ls = "--" if int(h) == min(int(k.split(":")[1]) for k in cols if ":" in k) else ":"
+            ax.axhline(r["final_mean"], color=lines[method], ls=ls, lw=1.4,
+                       label=f"MPPI {method.split('-')[1]}, H = {h}")
+        for method, points in published.summary(task, data).items():
+            color, marker = PUBLISHED_STYLE[method]
+            xs = [published.control_steps(p[0]) for p in points]
+            ax.errorbar(xs, [p[1] for p in points], yerr=[p[2] or 0.0 for p in points],
+                        color=color, marker=marker, ls="none", capsize=3, ms=5,
+                        label=f"{method} (published)")
+        ax.set_title(task, fontsize=10)
+        ax.set_ylim(-20, 1020)
+        ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v / 1000:.0f}k"))
+        ax.set_xlabel("control steps", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        if i == 0:
+            ax.legend(fontsize=6.5, loc="lower right")
+    ax = fig.add_subplot(grid[nrow, :])
+    columns = [("mpq", "MPQ(λ)", "tab:blue")] + [
+        (c, f"MPPI {c.split(':')[0].split('-')[1]}, H = {c.split(':')[1]}",
+         lines[c.split(":")[0]]) for c in sorted({c for _, cols in tasks for c in cols
+                                                  if c != "mpq"},
+                                                 key=lambda c: (int(c.split(":")[1]), c))]
+    names = [t for t, _ in tasks] + ["mean"]
+    width = 0.8 / (len(columns) + len(published.METHODS))
+    for j, (c, label, color) in enumerate(columns):
+        vals = [cols[c]["final_mean"] / 1000 if c in cols and cols[c]["final_mean"] is not None
+                else np.nan for _, cols in tasks]
+        vals.append(np.nanmean(vals) if not np.all(np.isnan(vals)) else np.nan)
+        alpha = 1.0 if c == "mpq" else (0.75 if c.endswith(f":{min(int(k.split(':')[1]) for _, cs in tasks for k in cs if ':' in k)}") else 0.4)
+        ax.bar(np.arange(len(names)) + j * width, vals, width, color=color, alpha=alpha,
+               label=label)
+    for k, method in enumerate(published.METHODS):
+        vals = []
+        for task, _ in tasks:
+            pts = published.summary(task, data).get(method)
+            vals.append(pts[0][1] / 1000 if pts else np.nan)
+        vals.append(np.nanmean(vals) if not np.all(np.isnan(vals)) else np.nan)
+        ax.bar(np.arange(len(names)) + (len(columns) + k) * width, vals, width,
+               color=PUBLISHED_STYLE[method][0], alpha=0.8,
+               label=f"{method} (published, {published.control_steps(data['steps'][0]):,} "
+                     "control steps)")
+    ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, fontsize=8)
+    ax.set_ylabel("final reward / 1000")
+    ax.set_ylim(0, 1.05)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.12))
+    fig.suptitle(_title(panel, results) + f"\nours: {results['steps']:,} control steps; "
+                 "published: their agent steps x 2 (action repeat 2)", fontsize=9.5)
+    return fig
 
 
 def markdown(results) -> str:

@@ -38,7 +38,8 @@ class Panel:
     claim: str           # the paper's claim, in one line
     env: str
     programs: tuple
-    kind: str = "curves"  # "curves" (reward over training), "hk-grid" (Fig. 2g's plot)
+    kind: str = "curves"  # "curves" (reward over training), "hk-grid" (Fig. 2g's plot),
+    #                       "suite" (a panel per task, beside published curves)
     ppo: bool = False     # the paper draws PPO's asymptote
     reference: Optional[str] = None  # program whose MPPI baselines are drawn (default: all)
 
@@ -163,6 +164,37 @@ PANELS["peg-screen"] = Panel(
           for name, env, _ in PEG_SCREEN)
     + tuple(Program(name, settings, (decay(0.9092, bias=-1.0, label=name),))
             for name, settings, _ in PEG_WEIGHTS))
+
+
+# The DeepMind Control suite through MuJoCo Playground (beyond the paper): every contact-free
+# task TD-MPC2 publishes that Playground has, one setting for all (b = -0.5: masses and inertia
+# x 0.5; K = 60; λ 1.0 -> 0.75; each env's own 1000-step episodes and rewards, validated every
+# 20k steps on 10 fixed starts), MPQ(λ) and both MPPI at H = 8 and MPPI alone at H = 32. The
+# grid point of a task's two programs is named after it, so --curves runs one task.
+DMC_TASKS = (
+    ("CartpoleSwingup", "cartpole-swingup"), ("CartpoleSwingupSparse", "cartpole-swingup-sparse"),
+    ("CartpoleBalance", "cartpole-balance"), ("CartpoleBalanceSparse", "cartpole-balance-sparse"),
+    ("PendulumSwingup", "pendulum-swingup"), ("AcrobotSwingup", "acrobot-swingup"),
+    ("ReacherEasy", "reacher-easy"), ("ReacherHard", "reacher-hard"))
+DMC_H, DMC_LONG_H = 8, 32
+
+
+def _dmc(env_name, slug):
+    point = GridPoint(slug, 1.0, 0.75, -0.5)
+    env = f"playground:{env_name}"
+    return (Program(f"{slug}-h{DMC_H}", dict(env=env, horizon=DMC_H, eval_every=20_000),
+                    (point,)),
+            Program(f"{slug}-h{DMC_LONG_H}", dict(env=env, horizon=DMC_LONG_H,
+                                                  eval_every=20_000),
+                    (point,), methods=("mppi-true", "mppi-biased")))
+
+
+PANELS["dmc"] = Panel(
+    "dmc", "beyond the paper (DMC suite)", "O3",
+    "a planner on a model with half the masses at a short horizon, plus a Q learned online, "
+    "reaches what methods that learn their whole model (TD-MPC2, DreamerV3) and SAC publish at "
+    "the same number of environment steps",
+    "playground", tuple(p for name, slug in DMC_TASKS for p in _dmc(name, slug)), kind="suite")
 
 
 def scaled_steps(total: int, eval_every: int, scale: float) -> int:
