@@ -35,7 +35,9 @@ def episodes(run, start: int):
     env = run.env
     one = jax.tree.map(lambda x: x[start:start + 1], run.starts)
     out = []
-    for label, lam, q_fn in ((f"MPQ(λ), λ = {run.lambda_final:g}", run.lambda_final, run.q_fn),
+    mpq = ("MPQ(λ), adaptive λ" if run.config.get("lambda_rule") == "adaptive"
+           else f"MPQ(λ), λ = {run.lambda_final:g}")
+    for label, lam, q_fn in ((mpq, run.lambda_final, run.q_fn),
                              ("MPPI, biased model", 1.0, None)):
         config, params = run.mppi(lam)
         res = jax.jit(lambda k: evaluate.run_episodes(

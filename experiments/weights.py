@@ -46,6 +46,9 @@ def _main(argv) -> int:
     args = p.parse_args(argv)
     from harness import saved
     run = saved.load(args.run, args.row)
+    if run.config.get("lambda_rule") == "adaptive":
+        raise cli.UsageError(f"{args.run}: an adaptive-λ run blends with a λ per horizon step; "
+                             "this splits the scores of one fixed λ (the paper's schedule)")
     import jax
     import jax.numpy as jnp
     import numpy as np

@@ -146,19 +146,27 @@ def restore(directory: str, template: Any, step: Optional[int] = None) -> tuple[
     return _refill_empty(out["state"], template), out["meta"]
 
 
-def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = None) -> None:
+def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = None, *,
+           ensemble: int = 1, error_params: Any = None, ready: Any = None) -> None:
     """Writes the learned Qhat of N trajectories to ``path`` (flax msgpack, NumPy leaves).
 
-    params: ``QNetwork`` parameters with a leading axis [N, ...]; hidden: the network's widths;
-    rows: N JSON-able dicts naming each trajectory (grid point, seed); obs_stats: Brax's
-    running statistics [N, O] when Q's input was normalised (only their mean and std are kept,
-    all that ``running_statistics.normalize`` reads), else None.
+    params: ``QNetwork`` parameters (``QEnsemble``'s with ``ensemble`` > 1) with a leading axis
+    [N, ...]; hidden: the network's widths; rows: N JSON-able dicts naming each trajectory (grid
+    point, seed); obs_stats: Brax's running statistics [N, O] when Q's input was normalised (only
+    their mean and std are kept, all that ``running_statistics.normalize`` reads), else None.
+    With the adaptive λ, error_params: the error network's parameters [N, ...] and ready [N]
+    (whether the rule had started), what the planner's λ is computed from.
     """
     tree = {"params": jax.tree.map(np.asarray, jax.device_get(params)),
             "hidden": [int(w) for w in hidden], "rows": list(rows)}
+    if ensemble != 1:  # (a single network's file stays as it was before ensembles)
+        tree["ensemble"] = int(ensemble)
     if obs_stats is not None:
         tree["obs_mean"] = np.asarray(obs_stats.mean)
         tree["obs_std"] = np.asarray(obs_stats.std)
+    if error_params is not None:
+        tree["error_params"] = jax.tree.map(np.asarray, jax.device_get(error_params))
+        tree["ready"] = np.asarray(ready, bool)
     data = serialization.msgpack_serialize(tree)
     tmp = path + ".tmp"
     with open(tmp, "wb") as f:
@@ -169,11 +177,15 @@ def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = No
 
 
 def load_q(path: str) -> dict:
-    """``save_q``'s file: params ([N, ...] NumPy), hidden, rows, and obs_mean, obs_std ([N, O])
-    or None. Trajectory i's Qhat(obs, action) is
-    ``QNetwork(hidden).apply(jax.tree.map(lambda x: x[i], params), x, action)`` with
-    ``x = (obs - obs_mean[i]) / obs_std[i]`` where those are set, else ``x = obs``."""
+    """``save_q``'s file: params ([N, ...] NumPy), hidden, rows, ensemble (1 in files from before
+    it was kept), obs_mean, obs_std ([N, O]) or None, error_params and ready or None.
+    Trajectory i's Qhat(obs, action) is ``QNetwork(hidden).apply(jax.tree.map(lambda x: x[i],
+    params), x, action)`` (the mean over ``QEnsemble(hidden, ensemble)``'s heads with ensemble
+    > 1) with ``x = (obs - obs_mean[i]) / obs_std[i]`` where those are set, else ``x = obs``;
+    ``train.Trainer.q_fn`` builds the planner's from them (``experiments/harness/saved.py``)."""
     with open(path, "rb") as f:
         tree = serialization.msgpack_restore(f.read())
     return {"params": tree["params"], "hidden": tuple(tree["hidden"]), "rows": tree["rows"],
-            "obs_mean": tree.get("obs_mean"), "obs_std": tree.get("obs_std")}
+            "ensemble": int(tree.get("ensemble", 1)),
+            "obs_mean": tree.get("obs_mean"), "obs_std": tree.get("obs_std"),
+            "error_params": tree.get("error_params"), "ready": tree.get("ready")}

@@ -163,6 +163,31 @@ def test_saved_q_loads_back_exactly(tmp_path):
     assert checkpoint.load_q(path)["obs_mean"] is None
 
 
+def test_saved_q_keeps_an_ensemble_and_the_error_network(tmp_path):
+    """An adaptive-λ run's file: the heads, E, the error network and whether the rule had
+    started, read back as written; a single network's file is as before (no ensemble field)."""
+    from flax import serialization
+    from mpqjax import checkpoint, model_error, q_ensemble
+    ens = q_ensemble.QEnsemble(hidden=(5, 3), ensemble=3)
+    err = model_error.error_network((5, 3))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    params = jax.vmap(lambda k: ens.init(k, jnp.zeros(4), jnp.zeros(2)))(keys)
+    err_params = jax.vmap(lambda k: err.init(k, jnp.zeros(4), jnp.zeros(2)))(keys)
+    rows = [{"grid_point": "g", "seed": s} for s in (0, 1)]
+    path = str(tmp_path / "q.msgpack")
+    checkpoint.save_q(path, params, (5, 3), rows, ensemble=3, error_params=err_params,
+                      ready=np.array([True, False]))
+    got = checkpoint.load_q(path)
+    assert got["ensemble"] == 3 and got["ready"].tolist() == [True, False]
+    for want, have in ((params, got["params"]), (err_params, got["error_params"])):
+        jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), b), want, have)
+    single = jax.tree.map(lambda x: x[:, 0], params)  # any [N, ...] tree
+    checkpoint.save_q(path, single, (5, 3), rows)
+    tree = serialization.msgpack_restore(open(path, "rb").read())
+    assert set(tree) == {"params", "hidden", "rows"}
+    assert checkpoint.load_q(path)["ensemble"] == 1 and checkpoint.load_q(path)["error_params"] is None
+
+
 def test_weights_ignore_nan_and_inf_particles():
     s = jnp.array([jnp.nan, 2.0, jnp.inf, 1.0, -jnp.inf])
     w = mppi.weights(s, 0.5)

@@ -343,9 +343,11 @@ def suite_markdown(results) -> str:
                   for m in published.METHODS]
         lines.append("| " + " | ".join(cells) + " |")
     steps = results["steps"]
+    length = next(iter(results.get("programs", {}).values()), {}).get("settings", {}).get(
+        "episode_length", 1000)
     lines.append("")
     lines.append(f"Ours: {steps:,} control steps of training (each env step of a Playground task "
-                 "is one control step), validation episodes of 1000 control steps. Published: "
+                 f"is one control step), validation episodes of {length:,} control steps. Published: "
                  f"{data['steps'][0]:,} of their agent steps = "
                  f"{published.control_steps(data['steps'][0]):,} control steps (action repeat "
                  "2), from github.com/nicklashansen/tdmpc2 (experiments/data/dmc_published.json "

@@ -596,12 +596,17 @@ def save_q_file(session: Session, state, n_traj: int) -> None:
     """The finished MPQ(λ) trajectories' Qhat, to ``report.Q_FILE`` in the run folder
     (``checkpoint.save_q``: rows in the order grid point, then seed). Written when MPQ(λ)
     ends, not with the results: the checkpoints after it (PPO's) no longer hold its state."""
-    params, obs_stats = session.get((state.q.params, state.obs_stats), n_traj)
+    cfg = session.cfg
+    err = None if state.err is None else (state.err.params,
+                                          state.buffer.size >= cfg.buffer_size)
+    params, obs_stats, err = session.get((state.q.params, state.obs_stats, err), n_traj)
     if cluster.is_main():
         rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
                 for seed in session.seeds]
-        checkpoint.save_q(os.path.join(session.out, report.Q_FILE), params,
-                          session.cfg.q_hidden, rows, obs_stats)
+        checkpoint.save_q(os.path.join(session.out, report.Q_FILE), params, cfg.q_hidden, rows,
+                          obs_stats, ensemble=cfg.ensemble,
+                          error_params=None if err is None else err[0],
+                          ready=None if err is None else err[1])
 
 
 def failure_line(session: Optional[Session], error: BaseException) -> str:

@@ -11,10 +11,11 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+from brax.training.acme import running_statistics
 
 from harness import cli
 from harness.errors import UsageError
-from mpqjax import checkpoint, evaluate, mppi, q_network
+from mpqjax import checkpoint, evaluate, mppi, train
 
 
 @dataclasses.dataclass
@@ -27,7 +28,7 @@ class SavedRun:
     biased_model: Any
     starts: Any           # the run's validation starts, leaves [E, ...]
     lambda_final: float   # λ at the end of training (the grid point's)
-    q_fn: Callable        # (model, s, a) -> Qhat, as the planner called it
+    q_fn: Callable        # (model, s, a) -> Qhat (or a QEstimate: adaptive λ), as the planner called it
 
     def mppi(self, lambda_: float) -> tuple[mppi.MPPIConfig, mppi.MPPIParams]:
         """The run's MPPI configuration and parameters at ``lambda_``."""
@@ -44,30 +45,43 @@ class SavedRun:
 
 
 def load(folder: str, row: int = 0) -> SavedRun:
-    """Trajectory ``row`` of the finished run in ``folder``; UsageError if it keeps no Q."""
+    """Trajectory ``row`` of the finished run in ``folder``; UsageError if it keeps no Q.
+
+    The planner's Q is rebuilt by the trainer itself (``train.Trainer.q_fn`` of the run's own
+    settings): a single network, an ensemble's mean, or with the adaptive λ the estimate whose
+    errors set λ per horizon step, from the parameters ``q_final.msgpack`` keeps."""
     paths = [os.path.join(folder, n) for n in ("results.json", "q_final.msgpack")]
     for path in paths:
         if not os.path.isfile(path):
             raise UsageError(f"{path}: no such file (a finished run folder, made since runs keep "
                              "their learned Q in q_final.msgpack)")
     config = json.load(open(paths[0]))["config"]
-    if config.get("lambda_rule", "schedule") != "schedule" or config.get("ensemble", 1) != 1:
-        raise UsageError(f"{folder}: a run with --lambda-rule {config.get('lambda_rule')} and "
-                         f"--ensemble {config.get('ensemble')} keeps a Q ensemble; this reads the "
-                         "single-network runs of the paper's λ schedule")
     saved = checkpoint.load_q(paths[1])
+    adaptive = config.get("lambda_rule", "schedule") == "adaptive"
+    if adaptive and saved["error_params"] is None:
+        raise UsageError(f"{paths[1]}: an adaptive-λ run from before q_final.msgpack kept the "
+                         "error network, so its planner cannot be rebuilt; run it again")
     if not 0 <= row < len(saved["rows"]):
         raise UsageError(f"--row {row}: the run kept {len(saved['rows'])} trajectories")
     env = cli.make_env(config["env"], physics=config.get("physics") or "mjx")
-    params = jax.tree.map(lambda x: jnp.asarray(x[row]), saved["params"])
-    mean, std = saved["obs_mean"], saved["obs_std"]
-    mean = None if mean is None else jnp.asarray(mean[row])
-    std = None if std is None else jnp.asarray(std[row])
-    network = q_network.QNetwork(hidden=saved["hidden"])
-
-    def q_fn(model, s, a):
-        obs = env.observe(model, s)
-        return network.apply(params, obs if mean is None else (obs - mean) / std, a)
+    pick = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[row]), tree)  # noqa: E731
+    trainer = train.make_train(env, train.TrainConfig(
+        mppi=mppi.MPPIConfig(horizon=config["horizon"], num_particles=config["particles"],
+                             action_dim=env.action_dim),
+        q_hidden=tuple(saved["hidden"]), buffer_size=config["buffer_size"],
+        batch_size=config["batch_size"], total_steps=config["steps"],
+        eval_every=config["eval_every"], eval_episodes=config["eval_episodes"],
+        episode_length=config["episode_length"], normalize_obs=saved["obs_mean"] is not None,
+        lambda_rule=config.get("lambda_rule", "schedule"), ensemble=saved["ensemble"]))
+    params = pick(saved["params"])
+    if adaptive:
+        params = (params, pick(saved["error_params"]), jnp.asarray(saved["ready"][row]))
+    obs_stats = None
+    if saved["obs_mean"] is not None:  # all that running_statistics.normalize reads
+        mean, std = jnp.asarray(saved["obs_mean"][row]), jnp.asarray(saved["obs_std"][row])
+        obs_stats = running_statistics.RunningStatisticsState(
+            mean=mean, std=std, count=jnp.zeros(()), summed_variance=jnp.zeros_like(mean))
+    q_fn = trainer.q_fn(params, obs_stats)
 
     grid = config["grid"]
     point = grid[min(row // max(config["seeds"], 1), len(grid) - 1)]
