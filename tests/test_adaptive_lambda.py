@@ -174,3 +174,36 @@ def test_config_checks():
                           lambda_rule="adaptive", exact_targets=True)
     with pytest.raises(ValueError, match="ensemble"):
         train.TrainConfig(mppi=mppi.MPPIConfig(horizon=2, num_particles=4), ensemble=0)
+
+
+@pytest.mark.slow  # a subprocess run or a learning check
+def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
+    """A tiny adaptive-λ run.py run whose buffer fills (so the rule starts) keeps the error
+    network in q_final.msgpack; lambda_map.py rebuilds its planner from it and maps λ over the
+    pole's angle and velocity: every λ in (0, 1], the first step's not 1 everywhere; a second
+    call refuses to overwrite the picture."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import commands
+    out = str(tmp_path / "run")
+    r = commands.run("--env", "cartpole", "--lambda-rule", "adaptive", "--ensemble", "3",
+                     "--steps", "40", "--eval-every", "20", "--seeds", "1", "--eval-episodes", "2",
+                     "--horizon", "4", "--particles", "8", "--episode-length", "10",
+                     "--batch-size", "4", "--buffer-size", "8", "--methods", "mpq",
+                     "--physics", "c", "--no-progress", "--out", out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    tool = os.path.join(commands.EXPERIMENTS, "lambda_map.py")
+    png = str(tmp_path / "map.png")
+    m = subprocess.run([sys.executable, tool, out, "--out", png, "--size", "5"],
+                       capture_output=True, text=True, timeout=600, env=commands.env())
+    assert m.returncode == 0, m.stderr[-2000:]
+    grid = json.load(open(str(tmp_path / "map.json")))
+    first, mean = np.array(grid["lambda_0"]), np.array(grid["lambda_mean"])
+    assert first.shape == mean.shape == (5, 5) and os.path.getsize(png) > 10000
+    assert np.all((first > 0) & (first <= 1)) and np.all((mean > 0) & (mean <= 1))
+    assert first.min() < 1.0
+    again = subprocess.run([sys.executable, tool, out, "--out", png], capture_output=True,
+                           text=True, timeout=120, env=commands.env())
+    assert again.returncode == 2 and "exists" in again.stderr

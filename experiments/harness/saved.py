@@ -29,6 +29,7 @@ class SavedRun:
     starts: Any           # the run's validation starts, leaves [E, ...]
     lambda_final: float   # λ at the end of training (the grid point's)
     q_fn: Callable        # (model, s, a) -> Qhat (or a QEstimate: adaptive λ), as the planner called it
+    ready: bool = True    # adaptive λ: whether the rule had started (else λ = 1 everywhere)
 
     def mppi(self, lambda_: float) -> tuple[mppi.MPPIConfig, mppi.MPPIParams]:
         """The run's MPPI configuration and parameters at ``lambda_``."""
@@ -87,4 +88,5 @@ def load(folder: str, row: int = 0) -> SavedRun:
     point = grid[min(row // max(config["seeds"], 1), len(grid) - 1)]
     true_model, biased = env.make_models(env.nominal_model(), jnp.float32(point["bias"]))
     starts = evaluate.validation_starts(env, config["eval_episodes"], config["validation_seed"])
-    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_fn)
+    ready = bool(saved["ready"][row]) if adaptive else True
+    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_fn, ready)
