@@ -23,6 +23,7 @@ killed at any point resumes (``resume``). A panel too long for one session runs 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -265,6 +266,14 @@ def read_spec(out: str, flag: str = "--resume") -> dict:
     return spec
 
 
+@functools.lru_cache(maxsize=None)
+def _task(name):
+    """The task a program's settings are checked against, built once per figure command (a
+    suite's programs share their tasks, and a Playground env takes seconds to build); only
+    read here: each run builds its own."""
+    return cli.make_env(name)
+
+
 def program_args(panel, program, spec, devices, no_progress):
     """The ``RunConfig`` of one program of the panel, scaled and fully checked."""
     # figures from before --physics ran on MJX
@@ -272,7 +281,7 @@ def program_args(panel, program, spec, devices, no_progress):
     args = cli.settings_namespace(**settings, methods=list(program.methods),
                                   seeds=spec["seeds"], devices=devices, no_progress=no_progress,
                                   physics=spec.get("physics", "mjx"))  # None: the task's
-    env = cli.make_env(args.env)
+    env = _task(args.env)
     sets = spec.get("set", {})
     for k, v in sets.items():
         setattr(args, k, v)

@@ -9,6 +9,7 @@ Every failure is a ``UsageError``: one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 
@@ -361,11 +362,7 @@ def memory_estimate(args, env, n_traj: int) -> tuple[int, str]:
     observations, actions and costs; validation does that for every episode at once; the buffer
     holds buffer_size rows per trajectory (whole states with --exact-targets).
     """
-    import jax
-    import numpy as np
-
-    state = jax.eval_shape(lambda k: env.reset(k, env.nominal_model()), jax.random.PRNGKey(0))
-    state_bytes = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state))
+    state_bytes = reset_state_bytes(env)
     step_bytes = 4 * (env.obs_dim + env.action_dim + 3)
     slot = MEMORY_FACTOR * (state_bytes + args.horizon * step_bytes)
     slots = (args.particles + 1) * args.iterations
@@ -382,6 +379,15 @@ def memory_estimate(args, env, n_traj: int) -> tuple[int, str]:
             n_traj * args.batch_size * slots * slot)
     which = max(parts, key=parts.get)
     return int(parts[which]), which
+
+
+@functools.lru_cache(maxsize=None)
+def reset_state_bytes(env) -> int:
+    """Bytes of one of the task's states (traced once per task: a figure's programs share it)."""
+    import jax
+    import numpy as np
+    state = jax.eval_shape(lambda k: env.reset(k, env.nominal_model()), jax.random.PRNGKey(0))
+    return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state))
 
 
 def machine_memory() -> int:
