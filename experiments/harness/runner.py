@@ -597,9 +597,12 @@ def save_q_file(session: Session, state, n_traj: int) -> None:
     (``checkpoint.save_q``: rows in the order grid point, then seed). Written when MPQ(λ)
     ends, not with the results: the checkpoints after it (PPO's) no longer hold its state."""
     cfg = session.cfg
-    err = None if state.err is None else (state.err.params,
-                                          state.buffer.size >= cfg.buffer_size)
-    params, obs_stats, err = session.get((state.q.params, state.obs_stats, err), n_traj)
+    # what the planner plans with, as the trainer defines it (with the adaptive λ: Q's
+    # parameters, the error network's and whether the rule has started)
+    planner = jax.vmap(train.make_train(session.env, cfg).planner_q)(state)
+    err = planner[1:] if state.err is not None else None
+    params = planner[0] if state.err is not None else planner
+    params, obs_stats, err = session.get((params, state.obs_stats, err), n_traj)
     if cluster.is_main():
         rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
                 for seed in session.seeds]
