@@ -3,6 +3,7 @@ builds in mkdocs' strict mode (a broken link, anchor or API reference fails) wit
 page generated from the parsers."""
 
 import glob
+import json
 import os
 import re
 import shutil
@@ -142,3 +143,15 @@ def test_a_changed_number_is_caught(tmp_path):
     page = open(os.path.join(ROOT, "docs", "tasks.md"), encoding="utf-8").read()
     edited = page.replace("677.95", "678.95", 1)
     assert edited != page and render.rendered(edited) == page
+
+
+def test_every_results_file_names_its_machine():
+    """Each committed results.json and benchmark file records the CPU that made its numbers
+    (from the OS since 2026-12-18; the older ones were given theirs once, from the session notes
+    of the commits that made them, and say so in ``machine.cpu_recorded``)."""
+    paths = (glob.glob(os.path.join(ROOT, "results", "**", "results.json"), recursive=True)
+             + glob.glob(os.path.join(ROOT, "results", "benchmarks", "*.json")))
+    assert len(paths) > 40
+    for path in paths:
+        machine = json.load(open(path)).get("machine") or {}
+        assert machine.get("cpu"), f"{os.path.relpath(path, ROOT)} names no CPU"
