@@ -67,6 +67,42 @@ BENCH = {
     ]),
 }
 
+BENCH["protocol-seeds"] = (("results/benchmarks/protocol-cartpole-seeds.json",), [
+    ("seeds", "{seeds}"),
+    ("per real step (one / split / C)",
+     "{one_step_ms:.2f} / {split_step_ms:.2f} / {c_step_ms:.2f} ms"),
+    ("vs C floor (one / split / C)",
+     "{one_step_over_floor:.2f}x / {split_step_over_floor:.2f}x / {c_step_over_floor:.2f}x"),
+    ("compile (one / split / C)", "{one_compile_s:.1f} / {split_compile_s:.1f} / {c_compile_s:.1f} s"),
+    ("one validation (one / split / C)",
+     "{one_validation_s:.1f} / {split_validation_s:.1f} / {c_validation_s:.1f} s"),
+    ("default protocol, predicted (one / split / C)",
+     "{one_protocol_predicted_s / 60:.1f} / {split_protocol_predicted_s / 60:.1f} / "
+     "{c_protocol_predicted_s / 60:.1f} min ({one_protocol_over_floor:.2f}x / "
+     "{split_protocol_over_floor:.2f}x / {c_protocol_over_floor:.2f}x floor)"),
+])
+BENCH["protocol-scaling"] = (("results/benchmarks/protocol-cartpole-particles.json",
+                              "results/benchmarks/protocol-cartpole-horizon.json"), [
+    ("K x H", "{particles} x {horizon}"),
+    ("per real step of 3 seeds", "{one_step_ms:.2f} ms"),
+    ("model steps / s", "{one_model_steps_per_s / 1e6:.2f} M"),
+    ("vs C floor (2 threads)", "{one_step_over_floor:.2f}x"),
+    ("compile", "{one_compile_s:.1f} s"),
+])
+BENCH["task-step"] = (("results/benchmarks/task_step-tasks.json",), [
+    ("task", "{env}"),
+    ("K x H x substeps", "{particles} x {horizon} x {substeps}"),
+    ("MJX (rewritten / MJX's own)", "{mjx_ms:.1f} / {mjx_stock_ms:.1f} ms"),
+    ("C backend, per horizon / per step", "{c_ms:.1f} / {c_per_step_ms:.1f} ms"),
+    ("replayed physics", "{c_replay_ms:.1f} ms"),
+    ("C 1 thread / 2 threads", "{c_1t_ms:.1f} / {c_2t_ms:.1f} ms"),
+    ("MJX / C backend", "{mjx_over_c:.2f}x"),
+    ("C backend / replayed", "{c_over_c_replay:.2f}x"),
+    ("per physics step, MJX / C 2 threads",
+     "{mjx_us_per_physics_step:.1f} / {c_2t_us_per_physics_step:.1f} us"),
+    ("compile MJX / C", "{mjx_compile_s:.1f} / {c_compile_s:.1f} s"),
+])
+
 
 def _adaptive_cost(variant: str) -> list:
     """benchmarks/protocol.py --lambda-rules schedule adaptive: the two λ rules' training step."""
