@@ -52,9 +52,6 @@ def _main(argv) -> int:
         session = runner.open_run(config.freeze(args), progress.default_grid(args), out)
 
     runner.install_signal_handlers(session)
-    if session.args.tensorboard and cluster.is_main():
-        from tensorboardX import SummaryWriter
-        session.writer = SummaryWriter(os.path.join(session.out, "tensorboard"))
     try:
         runner.run_methods(session)
         results, _ = runner.finish(session)
@@ -67,8 +64,7 @@ def _main(argv) -> int:
             store.remove_if_unused(session.out)
         runner.exit_now(1)
     finally:
-        if session.writer is not None:
-            session.writer.close()
+        session.display.close()
     if cluster.is_main():
         report.print_table(results, session.out)
     return 0

@@ -147,14 +147,12 @@ def test_grid_program_compiles_once_for_all_traced_values():
     cli.resolve(args, env)
     grid_a = [progress.GridPoint("a", 1.0, 0.8, -0.5), progress.GridPoint("b", 0.9, 0.9, -0.3)]
     grid_b = [progress.GridPoint("c", 0.7, 0.5, 0.2), progress.GridPoint("d", 1.0, 1.0, -0.7)]
-    s = runner.Session(env=env, args=args, grid=grid_a, out="unused", prog={"timing": {}})
-    runner.setup(s)
+    s = runner.build_program(args, env, grid_a)
     trainer = train.make_train(env, s.cfg)
     block = jax.jit(jax.vmap(trainer.train_block, (0, 0, None, None)))
     state = jax.vmap(trainer.init)(s.keys, s.hp)
     _, m_a = block(state, s.hp, s.starts, jnp.bool_(True))
-    s2 = runner.Session(env=env, args=args, grid=grid_b, out="unused", prog={"timing": {}})
-    runner.setup(s2)
+    s2 = runner.build_program(args, env, grid_b)
     _, m_b = block(state, s2.hp, s2.starts, jnp.bool_(True))
     assert block._cache_size() == 1  # the second grid compiled nothing
     lam_a, lam_b = jax.device_get(m_a.eval_lambda), jax.device_get(m_b.eval_lambda)

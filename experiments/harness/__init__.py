@@ -14,7 +14,9 @@ One module per concern, each importing only modules above it (none of them loads
 - ``published``: published learning curves to set beside ours (JSON only);
 - ``panels``: the paper's figures as programs of runs;
 - ``figure_report``, ``parts``: a figure's files, and the merge of its parts;
-- ``runner``: running the methods (MPPI baselines, MPQ(λ) over seeds or a traced grid, PPO);
+- ``runner``: a run's ``Session`` (its ``Placement`` on devices, its ``Program``'s sizes and
+  traced inputs, its ``Display``) and the methods (MPPI baselines, MPQ(λ) over seeds or a
+  traced grid, PPO);
 - ``saved``: a finished run's planner and learned Q read back, for diagnostics and rendering.
 
 A *run* is one static setting (task, horizon, particles, sizes) and a *grid* of traced values

@@ -7,11 +7,19 @@ The seeds are the same for every grid point (common random numbers across the sw
 baselines (true model, and the biased model at every distinct b of the grid) are one more
 program, vmapped over b and the seeds.
 
-``Session`` holds what a run carries: settings, compiled-in sizes, the traced hyperparameters,
-the output folder, the progress record that every checkpoint saves (``harness.progress``), and
-the hooks for progress bars. This is the module that loads JAX, MuJoCo and the tasks: the scripts
-import it once their flags are checked, so input errors that need no task are answered before
-any of that loads.
+A run in progress is a ``Session``, made whole by ``open_run`` (or ``resume_run``) from three
+immutable parts and the record that changes:
+
+- ``Placement``: where arrays live (one device; particles split over a mesh; across processes,
+  trajectories split over the rows of one) and how program inputs and outputs move there;
+- ``Program``: the compiled-in sizes (``TrainConfig``) and the traced inputs of every
+  (grid point, seed) trajectory: HParams, PRNG keys, the validation starts;
+- ``Display``: progress bars, a figure's overall bar, TensorBoard;
+- the progress record every checkpoint saves (``harness.progress``), the signal that asked the
+  run to stop, and the run's clock.
+
+This is the module that loads JAX, MuJoCo and the tasks: the scripts import it once their flags
+are checked, so input errors that need no task are answered before any of that loads.
 """
 
 from __future__ import annotations
@@ -46,35 +54,19 @@ class Stop(Exception):
         self.code = code
 
 
-@dataclasses.dataclass
-class Session:
-    """One run in progress. ``prog`` is the JSON progress record saved in every checkpoint."""
+@dataclasses.dataclass(frozen=True)
+class Placement:
+    """Where a run's arrays live. ``mesh``: the devices the particles are split over (None: one
+    device); ``traj_mesh``: with several processes, the (trajectories, particles) mesh whose
+    rows split the trajectories (None in one process)."""
 
-    env: Any
-    args: Any
-    grid: list
-    out: str
-    prog: dict
     mesh: Any = None
-    traj_mesh: Any = None  # several processes: (trajectories, particles) mesh; else None
-    resume_step: Optional[int] = None
-    script: str = "run.py"
-    resume_root: Optional[str] = None  # the folder --resume is given (a figure's, for its runs)
-    show_bars: bool = True
-    on_units: Optional[Callable[[float], None]] = None  # a figure's overall progress bar
-    writer: Any = None
-    stop: Optional[int] = None
-    cfg: Any = None
-    hp: Any = None
-    seeds: list = dataclasses.field(default_factory=list)
-    starts: Any = None
-    keys: Any = None
-    inputs: dict = dataclasses.field(default_factory=dict)  # the block program's device inputs
-    clock: tuple = (0.0, 0.0)
+    traj_mesh: Any = None
 
     @property
-    def ckpt_dir(self):
-        return os.path.join(self.out, "checkpoints")
+    def particle_axis(self) -> Optional[str]:
+        """The mesh axis MPPI's particles are split over, or None."""
+        return sharding.AXIS if self.mesh is not None or self.traj_mesh is not None else None
 
     def split(self, fn, batched=None):
         """One process: everything runs replicated on the mesh's devices, which split only the
@@ -108,18 +100,21 @@ class Session:
             return jax.device_get(tree)
         return jax.tree.map(lambda x: x[:n], sharding.gather(tree))
 
-    def wall_time(self):
-        start, before = self.clock
-        return before + time.perf_counter() - start
 
-    def bar(self, total, desc):
-        return tqdm(total=total, unit="step", desc=desc,
-                    disable=self.args.no_progress or not self.show_bars, dynamic_ncols=True,
-                    smoothing=0.3)
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """What the run's programs are compiled for and called with. Trajectory i is (grid point
+    i // S, seed i % S), N = len(grid) * S.
 
-    def units(self, n):
-        if self.on_units is not None:
-            self.on_units(n)
+    cfg: the static sizes; hp: HParams, each leaf [N, ...]; seeds: the S training seeds (the
+    same for every grid point: common random numbers across a sweep); keys: [N, 2] PRNG keys;
+    starts: the validation start states, [eval_episodes, ...]."""
+
+    cfg: train.TrainConfig
+    hp: Any
+    seeds: tuple
+    keys: Any
+    starts: Any
 
 
 def hparams(args, env, point):
@@ -130,29 +125,83 @@ def hparams(args, env, point):
         filter_coeffs=d.filter_coeffs, learning_rate=args.lr, bias=point.bias, env=env)
 
 
-def setup(session: Session) -> None:
-    """Static configs, the traced HParams of every (grid point, seed) trajectory, the starts."""
-
-    s, args, env = session, session.args, session.env
+def build_program(args, env, grid, placement: Placement = Placement()) -> Program:
+    """The static configs, the traced HParams of every (grid point, seed) trajectory, the
+    seeds' keys and the validation starts of a run with settings ``args``."""
     plan_cfg = mppi.MPPIConfig(horizon=args.horizon, num_particles=args.particles,
                                action_dim=env.action_dim, iterations=args.iterations,
-                               particle_axis=(sharding.AXIS if s.mesh is not None
-                                              or s.traj_mesh is not None else None))
-    s.cfg = train.TrainConfig(
+                               particle_axis=placement.particle_axis)
+    cfg = train.TrainConfig(
         mppi=plan_cfg, buffer_size=args.buffer_size, batch_size=args.batch_size,
         updates_per_step=args.updates_per_step, total_steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         episode_length=args.episode_length, exact_targets=args.exact_targets,
         normalize_obs=args.normalize_obs, lambda_rule=args.lambda_rule, ensemble=args.ensemble)
-    s.seeds = list(range(args.seed, args.seed + args.seeds))
-    per_point = [hparams(args, env, p) for p in s.grid]
-    # trajectory i = (grid point i // S, seed i % S)
-    s.hp = jax.tree.map(lambda *x: jnp.stack(x),
-                        *[h for h in per_point for _ in s.seeds])
-    seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(s.seeds))
-    s.keys = jnp.concatenate([seed_keys] * len(s.grid))
-    s.starts = evaluate.validation_starts(env, args.eval_episodes)
-    s.clock = (time.perf_counter(), s.prog["timing"].get("wall_s", 0.0))
+    seeds = tuple(range(args.seed, args.seed + args.seeds))
+    per_point = [hparams(args, env, p) for p in grid]
+    hp = jax.tree.map(lambda *x: jnp.stack(x), *[h for h in per_point for _ in seeds])
+    seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
+    return Program(cfg=cfg, hp=hp, seeds=seeds, keys=jnp.concatenate([seed_keys] * len(grid)),
+                   starts=evaluate.validation_starts(env, args.eval_episodes))
+
+
+@dataclasses.dataclass(frozen=True)
+class Display:
+    """What a person watching sees: per-method progress bars (``show_bars`` and not
+    ``--no-progress``), a figure's overall bar fed with model steps (``on_units``), and a
+    TensorBoard writer (``--tensorboard``; None without)."""
+
+    show_bars: bool = True
+    no_progress: bool = False
+    on_units: Optional[Callable[[float], None]] = None
+    writer: Any = None
+
+    def bar(self, total, desc):
+        return tqdm(total=total, unit="step", desc=desc,
+                    disable=self.no_progress or not self.show_bars, dynamic_ncols=True,
+                    smoothing=0.3)
+
+    def units(self, n):
+        if self.on_units is not None:
+            self.on_units(n)
+
+    def scalar(self, name: str, value: float, step: int) -> None:
+        if self.writer is not None:
+            self.writer.add_scalar(name, value, step)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+@dataclasses.dataclass
+class Session:
+    """One run in progress: its settings, task and grid, its folder, the three parts above, and
+    what changes as it runs: ``prog``, the JSON progress record every checkpoint saves (and the
+    number of the last one, ``resume_step``), ``stop``, the signal that asked it to stop, and
+    ``clock``, (perf_counter at open, wall seconds before it)."""
+
+    env: Any
+    args: RunConfig
+    grid: list
+    out: str
+    place: Placement
+    program: Program
+    display: Display
+    prog: dict
+    script: str = "run.py"
+    resume_root: Optional[str] = None  # the folder --resume is given (a figure's, for its runs)
+    resume_step: Optional[int] = None
+    stop: Optional[int] = None
+    clock: tuple = (0.0, 0.0)
+
+    @property
+    def ckpt_dir(self):
+        return os.path.join(self.out, "checkpoints")
+
+    def wall_time(self):
+        start, before = self.clock
+        return before + time.perf_counter() - start
 
 
 def install_signal_handlers(session: Session):
@@ -232,25 +281,26 @@ def run_mppi(session: Session, baselines):
     factor (0 = the true model) and the seeds. They do not learn: one validation each."""
 
     s, args, prog = session, session.args, session.prog
-    base = train.make_train(s.env, dataclasses.replace(s.cfg, use_q=False))
+    pl, pr = s.place, s.program
+    base = train.make_train(s.env, dataclasses.replace(pr.cfg, use_q=False))
     hp = hparams(args, s.env, s.grid[0])
-    M, S = len(baselines), len(s.seeds)
+    M, S = len(baselines), len(pr.seeds)
     # one row per (baseline, seed): row i = (baseline i // S, seed i % S)
     biases = jnp.repeat(jnp.asarray([b for _, b in baselines], jnp.float32), S)
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
     ones = jnp.ones((), jnp.float32)
     fn = jax.vmap(lambda k, h, starts: base.evaluate(k, None, ones, h, starts), (0, 0, None))
-    seed_keys = s.keys[:S]
+    seed_keys = pr.keys[:S]
     eval_keys = jnp.tile(jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys), (M, 1))
-    inputs = (s.put(eval_keys, True), s.put(hp_b, True), s.put(s.starts, False))
+    inputs = (pl.put(eval_keys, True), pl.put(hp_b, True), pl.put(pr.starts, False))
     t0 = time.perf_counter()
-    compiled = jax.jit(s.split(fn, (True, True, False))).lower(*inputs).compile()
+    compiled = jax.jit(pl.split(fn, (True, True, False))).lower(*inputs).compile()
     prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = s.get(jax.block_until_ready(compiled(*inputs)), M * S)
+    result = pl.get(jax.block_until_ready(compiled(*inputs)), M * S)
     result = jax.tree.map(lambda x: np.asarray(x).reshape(M, S, *np.shape(x)[1:]), result)
     prog["timing"]["mppi_run_s"] = time.perf_counter() - t0  # [M, S, E]
-    s.units(model_steps_validation(args, len(baselines) * len(s.seeds)))
+    s.display.units(model_steps_validation(args, M * S))
     rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
     ess = np.asarray(result.ess, np.float64).mean(axis=-1)  # [M, S]
     has_success = s.env.success_steps is not None
@@ -263,12 +313,12 @@ def run_mppi(session: Session, baselines):
                                   [[r] for r in per_seed_s] if has_success else None,
                                   planner_bias=float(b),
                                   note="no learning: validated once per seed, drawn as a dashed line")
-        if not args.no_progress and s.show_bars:
+        if not s.display.no_progress and s.display.show_bars:
             extra = (f", success rate {report.fmt(out[m]['success_final_mean'], out[m]['success_final_se']).strip()}"
                      if has_success else "")
             print(f"{label}: validation reward "
                   f"{report.fmt(out[m]['final_mean'], out[m]['final_se']).strip()}{extra}", flush=True)
-        for si, seed in enumerate(s.seeds):
+        for si, seed in enumerate(pr.seeds):
             row = {"method": m, "seed": seed, "env_step": 0, "reward": per_seed[si], "lambda": 1.0,
                    "val_ess": float(ess[mi, si])}
             if has_success:
@@ -292,19 +342,20 @@ def _block_record(metrics):
 
 
 def compile_mpq(session: Session):
-    """(initial state [N], compiled block program) of the (grid x seeds) trajectories."""
+    """(initial state [N], compiled block program, its device inputs) of the (grid x seeds)
+    trajectories; the inputs: "hp", "starts", and True/False for do_train."""
 
-    s = session
-    trainer = train.make_train(s.env, s.cfg)
-    init_fn = jax.jit(s.split(jax.vmap(trainer.init), (True, True)))
+    pl, pr = session.place, session.program
+    trainer = train.make_train(session.env, pr.cfg)
+    init_fn = jax.jit(pl.split(jax.vmap(trainer.init), (True, True)))
     # One program for every block; do_train=False gives the validation at env step 0.
-    block_fn = jax.jit(s.split(jax.vmap(trainer.train_block, (0, 0, None, None)),
-                               (True, True, False, False)), donate_argnums=0)
-    s.inputs = {"hp": s.put(s.hp, True), "starts": s.put(s.starts, False),
-                True: s.put(jnp.bool_(True), False), False: s.put(jnp.bool_(False), False)}
-    state = init_fn(s.put(s.keys, True), s.inputs["hp"])
-    block_c = block_fn.lower(state, s.inputs["hp"], s.inputs["starts"], s.inputs[True]).compile()
-    return state, block_c
+    block_fn = jax.jit(pl.split(jax.vmap(trainer.train_block, (0, 0, None, None)),
+                                (True, True, False, False)), donate_argnums=0)
+    inputs = {"hp": pl.put(pr.hp, True), "starts": pl.put(pr.starts, False),
+              True: pl.put(jnp.bool_(True), False), False: pl.put(jnp.bool_(False), False)}
+    state = init_fn(pl.put(pr.keys, True), inputs["hp"])
+    block_c = block_fn.lower(state, inputs["hp"], inputs["starts"], inputs[True]).compile()
+    return state, block_c, inputs
 
 
 def run_mpq(session: Session):
@@ -313,7 +364,7 @@ def run_mpq(session: Session):
 
     s, args, prog = session, session.args, session.prog
     t0 = time.perf_counter()
-    state, block_c = compile_mpq(s)
+    state, block_c, inputs = compile_mpq(s)
     prog["timing"]["mpq_compile_s"] = time.perf_counter() - t0
     history = prog["mpq_history"]
     if history:  # resuming: the state after the last saved validation
@@ -321,19 +372,19 @@ def run_mpq(session: Session):
         state = restored["mpq"]
     t0 = time.perf_counter()
     desc = "MPQ(λ)" if len(s.grid) == 1 else f"MPQ(λ) x {len(s.grid)}"
-    bar = s.bar(args.steps, desc)
+    bar = s.display.bar(args.steps, desc)
     bar.update(history[-1]["step"] if history else 0)
     try:
-        state = _mpq_blocks(s, block_c, state, bar, t0)
+        state = _mpq_blocks(s, block_c, inputs, state, bar, t0)
     finally:
         bar.close()  # before any stop message, so it starts on its own line
-    n_traj = len(s.seeds) * len(s.grid)
-    save_q_file(s, state, n_traj)
+    S = len(s.program.seeds)
+    save_q_file(s, state, S * len(s.grid))
     has_success = s.env.success_steps is not None
     invalid = np.array([h["all_invalid_steps"] for h in history]).T * args.eval_every  # [N, V]
     reward = np.array([h["reward"] for h in history]).T  # [N, V]
     success = np.array([h["success"] for h in history]).T
-    S, out = len(s.seeds), {}
+    out = {}
     for g, point in enumerate(s.grid):
         sl = slice(g * S, (g + 1) * S)
         key = mpq_key(point)
@@ -347,19 +398,18 @@ def run_mpq(session: Session):
     return out
 
 
-def _mpq_blocks(session, block_c, state, bar, t0):
+def _mpq_blocks(session, block_c, inputs, state, bar, t0):
     """The block loop of run_mpq: train, check, record, checkpoint, until --steps; the final
     state."""
 
-    s, args, prog = session, session.args, session.prog
-    history, S = prog["mpq_history"], len(s.seeds)
-    n_traj = S * len(s.grid)
+    s, args, prog, show = session, session.args, session.prog, session.display
+    history = prog["mpq_history"]
+    n_traj = len(s.program.seeds) * len(s.grid)
     while not history or history[-1]["step"] < args.steps:
-        state, metrics = block_c(state, s.inputs["hp"], s.inputs["starts"],
-                                 s.inputs[bool(history)])
-        metrics = s.get(metrics, n_traj)
-        s.units(model_steps_mpq_block(args, n_traj) if history
-                else model_steps_validation(args, n_traj))
+        state, metrics = block_c(state, inputs["hp"], inputs["starts"], inputs[bool(history)])
+        metrics = s.place.get(metrics, n_traj)
+        show.units(model_steps_mpq_block(args, n_traj) if history
+                   else model_steps_validation(args, n_traj))
         step = int(np.max(metrics.step))
         if history:
             _check_divergence(s, metrics, step, history[-1]["step"])
@@ -369,10 +419,9 @@ def _mpq_blocks(session, block_c, state, bar, t0):
         bar.set_postfix_str(f"val reward {latest:.1f}, λ {np.mean(rec['lambda']):.3f}",
                             refresh=False)
         bar.update(rec["step"] - bar.n)
-        if s.writer is not None:
-            s.writer.add_scalar("mpq/val_reward_mean", latest, rec["step"])
-            s.writer.add_scalar("mpq/lambda", float(np.mean(rec["lambda"])), rec["step"])
-            s.writer.add_scalar("mpq/q_loss", float(np.mean(rec["q_loss"])), rec["step"])
+        show.scalar("mpq/val_reward_mean", latest, rec["step"])
+        show.scalar("mpq/lambda", float(np.mean(rec["lambda"])), rec["step"])
+        show.scalar("mpq/q_loss", float(np.mean(rec["q_loss"])), rec["step"])
         prog["timing"]["mpq_run_s"] = (prog["timing"].get("mpq_run_s", 0.0)
                                        + time.perf_counter() - t0)
         t0 = time.perf_counter()
@@ -384,7 +433,7 @@ def _check_divergence(session, metrics, step, last):
     """A single curve stops the run (exit 3); in a sweep the diverged grid point is recorded
     (its curve goes on, marked) and the other points continue."""
 
-    s, S = session, len(session.seeds)
+    s, S = session, len(session.program.seeds)
     for g, point in enumerate(s.grid):
         key = mpq_key(point)
         if key in s.prog["diverged"]:
@@ -410,13 +459,14 @@ def run_ppo(session: Session):
     s, args, prog = session, session.args, session.prog
     config = ppo.preset(args.ppo_preset)
     done = prog["ppo_done"]
-    bar = s.bar(args.ppo_steps * len(s.seeds), "PPO")
+    seeds = s.program.seeds
+    bar = s.display.bar(args.ppo_steps * len(seeds), "PPO")
     bar.update(args.ppo_steps * len(done))
     try:
         _ppo_seeds(s, config, bar)
     finally:
         bar.close()
-    runs = [done[str(seed)] for seed in s.seeds]
+    runs = [done[str(seed)] for seed in seeds]
     per_val = np.array([r["reward"] for r in runs])
     asym = [ppo.asymptotic(c) for c in per_val]
     am, ase = report.mean_se(asym)
@@ -440,7 +490,7 @@ def _ppo_seeds(session, config, bar):
     """The seed loop of run_ppo: train and validate each seed not done yet, checkpoint after each."""
 
     s, args, done = session, session.args, session.prog["ppo_done"]
-    for seed in s.seeds:
+    for seed in s.program.seeds:
         if str(seed) in done:
             continue
         seen = {"step": 0}
@@ -449,10 +499,9 @@ def _ppo_seeds(session, config, bar):
             bar.set_postfix_str(f"seed {seed}, val reward {reward:.1f}", refresh=False)
             bar.update(step - seen["step"])
             seen["step"] = step
-            if s.writer is not None:
-                s.writer.add_scalar(f"ppo/val_reward_seed{seed}", reward, step)
+            s.display.scalar(f"ppo/val_reward_seed{seed}", reward, step)
 
-        res = ppo.train(s.env, config, seed, args.ppo_steps, args.ppo_eval_every, s.starts,
+        res = ppo.train(s.env, config, seed, args.ppo_steps, args.ppo_eval_every, s.program.starts,
                         args.episode_length, on_validation)
         done[str(seed)] = {"steps": res.steps.tolist(),
                            "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
@@ -508,12 +557,17 @@ def open_run(args: RunConfig, grid, out, *, resume_step=None, prog=None, script=
                 f"--resume {resume_root or out}: the run was started by {was[0]} process(es) "
                 f"splitting its trajectories {was[1]} way(s); resume it the same way (now "
                 f"{cluster.count()} process(es), {rows} way(s)): its checkpoints hold that split")
-    s = Session(env=env, args=args, grid=grid, out=out, prog=prog, mesh=mesh,
-                traj_mesh=traj_mesh, resume_step=resume_step, script=script,
-                show_bars=show_bars and cluster.is_main(), on_units=on_units,
-                resume_root=resume_root)
-    setup(s)
-    return s
+    place = Placement(mesh=mesh, traj_mesh=traj_mesh)
+    writer = None
+    if args.tensorboard and cluster.is_main():
+        from tensorboardX import SummaryWriter  # optional: only --tensorboard needs it
+        writer = SummaryWriter(os.path.join(out, "tensorboard"))
+    display = Display(show_bars=show_bars and cluster.is_main(), no_progress=args.no_progress,
+                      on_units=on_units, writer=writer)
+    return Session(env=env, args=args, grid=grid, out=out, place=place,
+                   program=build_program(args, env, grid, place), display=display, prog=prog,
+                   script=script, resume_root=resume_root, resume_step=resume_step,
+                   clock=(time.perf_counter(), prog["timing"].get("wall_s", 0.0)))
 
 
 def resume_run(out, *, devices=None, no_progress=False, step=None, script="run.py",
@@ -565,14 +619,16 @@ def build_results(session: Session):
     methods = {m: prog["methods"][m] for m in method_order(args.methods, s.grid)}
     rows = prog["rows"] + mpq_rows(prog) + ppo_rows(prog)
     config = dict(prog["config"])
+    cfg = s.program.cfg
     config.update(validation_seed=evaluate.VALIDATION_SEED, step_size=d.step_size,
-                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(s.cfg.q_hidden),
-                  value_mode=s.cfg.mppi.value_mode, grid=prog["grid"],
+                  filter_coeffs=list(d.filter_coeffs), q_hidden=list(cfg.q_hidden),
+                  value_mode=cfg.mppi.value_mode, grid=prog["grid"],
                   terminal_q="Qhat(s_H, a_{H-1}): the last planned action repeated")
     results = {"schema": SCHEMA, "env": args.env, "task_options": getattr(s.env, "options", None),
                "config": config, "versions": report.versions(),
                "physics": args.physics,
-               "machine": dict(report.machine(jax), planner_devices=1 if s.mesh is None else s.mesh.size),
+               "machine": dict(report.machine(jax),
+                               planner_devices=1 if s.place.mesh is None else s.place.mesh.size),
                "methods": methods, "timing": prog["timing"]}
     if "mppi-true" in methods:
         results["sample_efficiency"] = report.sample_efficiency(methods)
@@ -596,16 +652,16 @@ def save_q_file(session: Session, state, n_traj: int) -> None:
     """The finished MPQ(λ) trajectories' Qhat, to ``report.Q_FILE`` in the run folder
     (``checkpoint.save_q``: rows in the order grid point, then seed). Written when MPQ(λ)
     ends, not with the results: the checkpoints after it (PPO's) no longer hold its state."""
-    cfg = session.cfg
+    cfg = session.program.cfg
     # what the planner plans with, as the trainer defines it (with the adaptive λ: Q's
     # parameters, the error network's and whether the rule has started)
     planner = jax.vmap(train.make_train(session.env, cfg).planner_q)(state)
     err = planner[1:] if state.err is not None else None
     params = planner[0] if state.err is not None else planner
-    params, obs_stats, err = session.get((params, state.obs_stats, err), n_traj)
+    params, obs_stats, err = session.place.get((params, state.obs_stats, err), n_traj)
     if cluster.is_main():
         rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
-                for seed in session.seeds]
+                for seed in session.program.seeds]
         checkpoint.save_q(os.path.join(session.out, report.Q_FILE), params, cfg.q_hidden, rows,
                           obs_stats, ensemble=cfg.ensemble,
                           error_params=None if err is None else err[0],
