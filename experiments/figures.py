@@ -68,6 +68,7 @@ MODES = {
     "table": "print a finished figure's summary as a Markdown table",
     "redraw": "rewrite a finished figure's files with this checkout's report code",
     "merge": "put the finished parts of one figure (--curves runs) together",
+    "status": "say how far a figure or run has got (finished or not, running or not)",
 }
 # The earlier one-parser form, kept as aliases: ``figures.py --table DIR`` is ``figures.py
 # table DIR``, ``figures.py NAME ...`` is ``figures.py run NAME ...``.
@@ -164,11 +165,19 @@ def build_parsers() -> dict:
     merge.add_argument("--out", default=None,
                        help="output folder; must not exist or be empty "
                             "[default: runs/fig-NAME-<time>]")
-    for p in (new_list, table, redraw, merge):
+    status = new("status", "Says how far the figure (or run.py run) in DIR has got, from each "
+                           "program's newest checkpoint that passes its digest, changing "
+                           "nothing in DIR (so it may be asked while the figure runs): the MPPI "
+                           "baselines' validation, every MPQ(λ) validation so far (mean ± s.e. "
+                           "over seeds of reward, success, λ and the MPPI weights' effective "
+                           "sample size), PPO's seeds done, the wall time so far and the time "
+                           "left at the pace of the blocks run so far.")
+    status.add_argument("dir", metavar="DIR", help="a figure's folder, or a run.py run's")
+    for p in (new_list, table, redraw, merge, status):
         p.add_argument("--no-progress", action="store_true",
                        help="accepted for symmetry with run (these modes show no bar)")
     return {"run": run, "resume": resume, "list": new_list, "table": table, "redraw": redraw,
-            "merge": merge}
+            "merge": merge, "status": status}
 
 
 def overview() -> str:
@@ -430,7 +439,7 @@ def _main(argv) -> int:
         return 0
     mode, args = parse_args(argv)
     return {"list": do_list, "table": do_table, "merge": do_merge, "redraw": do_redraw,
-            "run": do_run, "resume": do_run}[mode](args, canonical(argv))
+            "run": do_run, "resume": do_run, "status": do_status}[mode](args, canonical(argv))
 
 
 def do_list(args, argv) -> int:
@@ -454,6 +463,30 @@ def do_table(args, argv) -> int:
         print("\n" + figure_report.suite_markdown(results), end="")
     if args.every:
         print("\n" + figure_report.validation_markdown(results, rows, args.every), end="")
+    return 0
+
+
+def do_status(args, argv) -> int:
+    from harness import status  # reads checkpoints: orbax and JAX, once the input is checked
+    folder = args.dir.rstrip("/") or args.dir
+    if os.path.exists(os.path.join(folder, SPEC)):
+        spec = read_spec(folder, "status")
+        panel = panels.PANELS[spec["name"]]
+        progs = programs_of(panel, spec)
+        done = store.sealed(folder)[0]
+        part = f", a part ({spec['curves']})" if spec.get("curves") else ""
+        lines = [f"# {folder}: figure {panel.name} ({panel.paper}), scale {spec['scale']:g}, "
+                 f"{spec['seeds']} seeds, {len(progs)} program(s){part}; "
+                 + ("finished" if done else "not finished"), ""]
+        for p in progs:
+            lines += status.describe(os.path.join(folder, p.name), f"program {p.name}")
+    elif os.path.isdir(os.path.join(folder, "checkpoints")) or os.path.exists(
+            os.path.join(folder, "results.json")):
+        lines = [f"# {folder}: a run.py run", ""] + status.describe(folder, "run")
+    else:
+        raise cli.UsageError(f"status {args.dir}: neither a figure's folder ({SPEC}) nor a run's "
+                             "(checkpoints/ or results.json)")
+    print("\n".join(lines).rstrip())
     return 0
 
 

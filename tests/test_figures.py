@@ -84,6 +84,13 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     second = os.path.join(out, "h64", "checkpoints", str(step))
     shutil.copytree(os.path.join(first, str(step)), second)
     os.remove(os.path.join(second, checkpoint.DIGEST))
+    # status reads both programs and moves nothing (it may be asked while a figure runs)
+    r = _run("status", out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "not finished" in r.stdout.splitlines()[0]
+    assert "**program h8**: checkpoint" in r.stdout and "| MPPI (true model) |" in r.stdout
+    assert "**program h64**: not started" in r.stdout and "has no digest" in r.stdout
+    assert os.path.isdir(second)
     # a folder in use (the run itself, still finishing its block) is refused before its
     # checkpoints are judged: the digest-less one above is still where it was after this
     holder = hold_folder(out)
@@ -106,6 +113,8 @@ def test_killed_figure_resumes_to_the_same_numbers(uninterrupted, tmp_path):
     assert "program h64: checkpoint" in r.stderr and "begins again" in r.stderr, r.stderr[-3000:]
     assert os.path.isdir(os.path.join(out, "damaged-checkpoints", "h64", str(step)))
     assert _numbers(out) == _numbers(uninterrupted)
+    r = _run("status", out)
+    assert r.returncode == 0 and r.stdout.splitlines()[0].endswith("; finished"), r.stdout
     again = _run("--resume", out)
     assert again.returncode == 2 and "finished" in again.stderr
 

@@ -58,7 +58,8 @@ def test_list_and_bad_input():
                         (["table", "a", "--out", "b"], "drop --out"),
                         (["decay-h32", "--resume", "a"], "drop the panel name"),
                         (["run", "decay-h32", "--every", "8"], "drop --every"),
-                        (["resume", "nosuch"], "no such folder")]:
+                        (["resume", "nosuch"], "no such folder"),
+                        (["status", "nosuch"], "neither a figure's folder")]:
         r = _run(*args)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
 

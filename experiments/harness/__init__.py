@@ -1,7 +1,7 @@
 """The experiment machinery shared by ``experiments/run.py`` and ``experiments/figures.py``.
 
 One module per concern, each importing only modules above it (none of them loads JAX but
-``runner`` and ``saved``, which the scripts import once their input is checked):
+``runner`` and ``saved``, and ``status`` once it reads a checkpoint, which the scripts import once their input is checked):
 
 - ``errors``: ``UsageError``, bad input (one line, exit code 2);
 - ``cluster``: a run as several cooperating processes, and their supervisor;
@@ -12,6 +12,7 @@ One module per concern, each importing only modules above it (none of them loads
 - ``store``: output folders, checkpoints (with digests) and resume;
 - ``report``: results.json, curves.csv, plots and the printed table;
 - ``published``: published learning curves to set beside ours (JSON only);
+- ``status``: how far a run or figure has got, read from its checkpoints (changing nothing);
 - ``panels``: the paper's figures as programs of runs;
 - ``figure_report``, ``parts``: a figure's files, and the merge of its parts;
 - ``runner``: a run's ``Session`` (its ``Placement`` on devices, its ``Program``'s sizes and
