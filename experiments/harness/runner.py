@@ -422,8 +422,8 @@ def _mpq_blocks(session, block_c, inputs, state, bar, t0):
         show.scalar("mpq/val_reward_mean", latest, rec["step"])
         show.scalar("mpq/lambda", float(np.mean(rec["lambda"])), rec["step"])
         show.scalar("mpq/q_loss", float(np.mean(rec["q_loss"])), rec["step"])
-        prog["timing"]["mpq_run_s"] = (prog["timing"].get("mpq_run_s", 0.0)
-                                       + time.perf_counter() - t0)
+        rec["block_s"] = time.perf_counter() - t0  # its pace, for figures.py status
+        prog["timing"]["mpq_run_s"] = prog["timing"].get("mpq_run_s", 0.0) + rec["block_s"]
         t0 = time.perf_counter()
         save_progress(s, state)
     return state

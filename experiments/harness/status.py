@@ -78,11 +78,19 @@ def _mpq_lines(prog, cfg, history, has_success) -> list[str]:
     reached, total, every = history[-1]["step"], cfg["steps"], cfg["eval_every"]
     done = all(mpq_key(p) in prog["methods"] for p in grid_of(prog))
     head = f"MPQ(λ): env step {reached} of {total}"
-    if not done and len(history) > 1:
-        # the pace of the blocks so far (the first record is the step-0 validation alone)
-        pace = prog["timing"].get("mpq_run_s", 0.0) / (len(history) - 1)
+    timed = [h["block_s"] for h in history[1:] if "block_s" in h][-5:]
+    if reached >= total:
+        head += "" if done else "; every block done (its summary is written next)"
+    elif timed:  # the median of its last (up to 5) blocks
+        pace = sorted(timed)[len(timed) // 2]
         head += (f"; about {_hours(pace * (total - reached) / every)} more at the pace of its "
-                 f"{len(history) - 1} block(s) so far")
+                 f"last {len(timed)} block(s)")
+    elif len(history) > 1:
+        # records from before blocks were timed: the mean over all (the first record is the
+        # step-0 validation alone, so this errs long)
+        pace = prog["timing"].get("mpq_run_s", 0.0) / (len(history) - 1)
+        head += (f"; about {_hours(pace * (total - reached) / every)} more at the mean pace of "
+                 f"its {len(history) - 1} block(s) so far")
     lines = [head, ""]
     cols = ["env step", "curve", "reward", "success", "λ", "validation ESS"]
     if not has_success:
