@@ -9,6 +9,7 @@ A rendered table sits between two markers that name its source:
     <!-- render: hk results/horizon-particles-s0.04 -->       Fig. 2g's grid
     <!-- render: run results/pen-k32-h16-24k -->              a run.py folder's methods
     <!-- render: weights results/peg-screen-s0.16-weights -->   experiments/weights.py's files
+    <!-- render: ranking results/peg-screen-s0.16-weights -->   ... judged in the true world
     <!-- render: bench planner-step -->                      a benchmark JSON (``BENCH``)
     ...the table...
     <!-- /render -->
@@ -197,6 +198,8 @@ def render(kind: str, source: str, options: str) -> str:
     """The Markdown of one marked table."""
     if kind == "weights":
         return weights_markdown(os.path.join(ROOT, source))
+    if kind == "ranking":
+        return ranking_markdown(os.path.join(ROOT, source))
     if kind == "bench":
         return bench_markdown(source)
     results, rows = figure_report.load_run(os.path.join(ROOT, source))
@@ -210,7 +213,7 @@ def render(kind: str, source: str, options: str) -> str:
         return figure_report.hk_markdown(results)
     if kind == "run":
         return run_markdown(results)
-    raise ValueError(f"unknown render kind {kind!r} (table, hk, run, weights, bench)")
+    raise ValueError(f"unknown render kind {kind!r} (table, hk, run, weights, ranking, bench)")
 
 
 def weights_markdown(folder: str) -> str:
@@ -224,6 +227,26 @@ def weights_markdown(folder: str) -> str:
         lines.append(f"| {os.path.splitext(os.path.basename(path))[0]} | {w['temperature']:g} | "
                      f"{w['model_std']:.2f} | {w['q_std']:.2f} | {w['ess']:.2f} | "
                      f"{w['ess_model']:.2f} | {w['ess_q']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def ranking_markdown(folder: str) -> str:
+    """experiments/weights.py's files in ``folder``: how each part of the score ranks the
+    particles against their true-world cost, and the true cost each set of weights picks."""
+    import json
+    lines = ["| run | states | ρ(model part, true cost) | ρ(Q part, true cost) | ρ(score, true "
+             "cost) | true cost picked by the score | by the model part | by the Q part | "
+             "uniform | best particle |", "|" + " --- |" * 10]
+    for path in sorted(glob.glob(os.path.join(folder, "*.json"))):
+        w = json.load(open(path))
+        at = w.get("at_step", 0)
+        states = "the starts" if not at else f"step {at} ({w['driver']})"
+        lines.append(
+            f"| {os.path.splitext(os.path.basename(path))[0]} | {states} | "
+            f"{w['rank_model_true']:.2f} | {w['rank_q_true']:.2f} | {w['rank_score_true']:.2f} | "
+            f"{w['true_cost_score_weights']:.2f} | {w['true_cost_model_weights']:.2f} | "
+            f"{w['true_cost_q_weights']:.2f} | {w['true_cost_mean']:.2f} | "
+            f"{w['true_cost_best']:.2f} |")
     return "\n".join(lines) + "\n"
 
 

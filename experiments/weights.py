@@ -15,7 +15,19 @@ against the temperature β, and the weights' effective sample size 1 / sum w^2 f
 alone and from Q alone. A Q part whose spread is many times β and the model part's decides the
 weights by itself (ESS near 1).
 
+Whether the choice is a good one is judged in the true world: each particle's action sequence
+is also rolled out on the true model, T_k = sum_i gamma^i c_i^true (its H steps, no tail), and
+the report gives the rank correlation (Spearman) of M, Q and S with T over the particles, and
+the true cost of the particle distribution each set of weights would pick, sum_k w_k T_k, beside
+the uniform mean of T and its best particle. A Q part that decides the weights but ranks the
+particles no better than chance makes MPPI pick worse sequences than the model alone would.
+
     python experiments/weights.py results/peg-screen-s0.16-authors-normobs/authors-normobs
+    python experiments/weights.py RUN --at-step 40 --driver mppi-true   # near the hole, on peg
+
+``--at-step N`` analyses the states reached after N steps of each validation episode (in the
+true world, driven by ``--driver``: the run's own MPQ(λ) planner at its final λ, or MPPI with
+the true or the biased model) instead of the starts.
 
 Writes weights.json into the folder given with --out (default: prints only).
 """
@@ -42,6 +54,13 @@ def _main(argv) -> int:
     p.add_argument("run", help="a finished run folder with results.json and q_final.msgpack")
     p.add_argument("--row", type=int, default=0, help="which trajectory of q_final.msgpack "
                    "(grid point x seed, in its order) [default: 0]")
+    p.add_argument("--at-step", type=int, default=0, metavar="N",
+                   help="analyse the states after N steps of each validation episode instead "
+                        "of its start [default: 0, the starts]")
+    p.add_argument("--driver", choices=("mpq", "mppi-true", "mppi-biased"), default="mpq",
+                   help="the controller that drives the episodes to step N: the run's MPQ(λ) "
+                        "(its Q, its final λ, the biased model), or MPPI on the true or the "
+                        "biased model [default: mpq]")
     p.add_argument("--out", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
     from harness import saved
@@ -63,21 +82,50 @@ def _main(argv) -> int:
         eps = jax.random.normal(key, (K, H, A)) * jnp.sqrt(mp.variance)
         actions = jnp.clip(mppi.filter_noise(eps, mp.filter_coeffs), mp.action_low,
                            mp.action_high)
-        costs, q = jax.vmap(lambda a: mppi.rollout(run.biased_model, s, a,
-                                                   mppi.planner_dynamics(env), run.q_fn))(actions)
+        dyn = mppi.planner_dynamics(env)
+        costs, q = jax.vmap(lambda a: mppi.rollout(run.biased_model, s, a, dyn, run.q_fn))(actions)
+        true_costs, _ = jax.vmap(lambda a: mppi.rollout(run.true_model, s, a, dyn, None))(actions)
         w_i = lam * (gamma * lam) ** jnp.arange(H)
         model_part = costs @ w_i                                      # [K]
         q_part = q[:, 0] + (gamma * q[:, 1:] - q[:, :-1]) @ w_i       # [K]
+        score = model_part + q_part
+        true = true_costs @ gamma ** jnp.arange(H)                    # [K] T_k
         ess = lambda s_: 1.0 / jnp.sum(mppi.weights(s_, beta) ** 2)  # noqa: E731
+        picked = lambda s_: mppi.weights(s_, beta) @ true  # noqa: E731
         return dict(model_std=jnp.std(model_part), q_std=jnp.std(q_part),
-                    ess=ess(model_part + q_part), ess_model=ess(model_part), ess_q=ess(q_part),
-                    q_mean=jnp.mean(q[:, 0]), model_mean=jnp.mean(model_part))
+                    ess=ess(score), ess_model=ess(model_part), ess_q=ess(q_part),
+                    q_mean=jnp.mean(q[:, 0]), model_mean=jnp.mean(model_part),
+                    rank_model_true=spearman(model_part, true), rank_q_true=spearman(q_part, true),
+                    rank_score_true=spearman(score, true),
+                    true_cost_score_weights=picked(score), true_cost_model_weights=picked(model_part),
+                    true_cost_q_weights=picked(q_part), true_cost_mean=jnp.mean(true),
+                    true_cost_best=jnp.min(true))
 
+    def spearman(x, y):
+        rank = lambda v: jnp.argsort(jnp.argsort(v)).astype(jnp.float32)  # noqa: E731
+        return jnp.corrcoef(rank(x), rank(y))[0, 1]
+
+    if not 0 <= args.at_step < cfg["episode_length"]:
+        raise cli.UsageError(f"--at-step {args.at_step}: must be in [0, {cfg['episode_length']}) "
+                             "(the run's episode length)")
+    states = run.starts
+    if args.at_step:
+        from mpqjax import evaluate
+        mconf, mparams = run.mppi(lam)
+        model, q_fn = {"mpq": (run.biased_model, run.q_fn), "mppi-true": (run.true_model, None),
+                       "mppi-biased": (run.biased_model, None)}[args.driver]
+        if q_fn is None:
+            mparams = mparams._replace(lambda_=jnp.float32(1.0))  # plain MPPI
+        lead = jax.jit(lambda k: evaluate.run_episodes(
+            k, env, mconf, mparams, run.true_model, model, run.starts, args.at_step, q_fn,
+            keep_states=True))(jax.random.PRNGKey(1))
+        states = jax.tree.map(lambda x: x[:, -1], lead.states)  # after at_step actions
     keys = jax.random.split(jax.random.PRNGKey(0), cfg["eval_episodes"])
-    out = jax.jit(jax.vmap(one_start))(keys, run.starts)
+    out = jax.jit(jax.vmap(one_start))(keys, states)
     summary = {k: float(np.mean(v)) for k, v in out.items()}
     summary.update(run=args.run, row=args.row, lambda_=lam, temperature=beta,
-                   starts=cfg["eval_episodes"], particles=K, horizon=H)
+                   starts=cfg["eval_episodes"], particles=K, horizon=H, at_step=args.at_step,
+                   driver=args.driver if args.at_step else None)
     print(json.dumps(summary, indent=1))
     if args.out:
         with open(args.out, "w") as f:

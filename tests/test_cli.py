@@ -160,7 +160,8 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout
     # experiments/weights.py reads the kept Q back and splits the particles' scores
     w = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "weights.py"), str(out),
-                        "--row", "1", "--out", str(tmp_path / "w.json")], capture_output=True,
+                        "--row", "1", "--at-step", "2", "--driver", "mppi-true",
+                        "--out", str(tmp_path / "w.json")], capture_output=True,
                        text=True, timeout=600, env=commands.env())
     assert w.returncode == 0, w.stderr[-2000:]
     wj = json.loads((tmp_path / "w.json").read_text())
@@ -168,6 +169,13 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     for k in ("ess", "ess_model", "ess_q"):
         assert 1.0 <= wj[k] <= 8.0 + 1e-4
     assert wj["model_std"] > 0 and wj["q_std"] > 0
+    # ... at the states 2 steps into the episodes, judged by the same sequences' true costs
+    assert (wj["at_step"], wj["driver"]) == (2, "mppi-true")
+    for k in ("rank_model_true", "rank_q_true", "rank_score_true"):
+        assert -1.0 <= wj[k] <= 1.0
+    for k in ("true_cost_score_weights", "true_cost_model_weights", "true_cost_q_weights",
+              "true_cost_mean"):  # a weighted mean of the particles' true costs: not below the best
+        assert wj[k] >= wj["true_cost_best"] - 1e-4
     # experiments/render.py draws a validation episode of MPQ(λ) beside biased MPPI from it
     gif = tmp_path / "episode.gif"
     g = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "render.py"), str(out),
