@@ -63,6 +63,8 @@ def _main(argv) -> int:
                         "biased model [default: mpq]")
     p.add_argument("--out", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
+    if args.at_step < 0:  # answered before the run (and JAX) loads
+        raise cli.UsageError(f"--at-step {args.at_step}: must be 0 or more")
     from harness import saved
     run = saved.load(args.run, args.row)
     if run.config.get("lambda_rule") == "adaptive":
