@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 
-from harness import config, report
+from harness import config, report, store
 from harness.progress import LABELS, grid_of, mpq_key
 
 
@@ -20,9 +20,8 @@ def run_state(folder: str) -> dict:
     """``{"state": ...}`` of one run folder: "finished" (sealed results), "unfinished" (with
     ``checkpoint``, its step, and ``prog``, the migrated progress record), or "not started"
     (with ``failed``, [(step, why)] of checkpoints that fail their digest, if any)."""
-    from harness import store
-    from mpqjax import checkpoint  # orbax: only once a folder is to be read
-    if os.path.exists(os.path.join(folder, "results.json")) and store.sealed(folder)[0]:
+    from mpqjax import checkpoint  # orbax and JAX: only once a folder is to be read
+    if store.sealed(folder)[0]:
         return {"state": "finished"}
     ckpt_dir = os.path.join(folder, "checkpoints")
     step, failed = checkpoint.newest_valid(ckpt_dir)
