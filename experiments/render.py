@@ -101,6 +101,26 @@ def write_gif(path: str, panels, fps: int) -> None:
     out[0].save(path, save_all=True, append_images=out[1:], duration=int(1000 / fps), loop=0)
 
 
+def gl_failure():
+    """None if MuJoCo can render headless here, else the error's type name. A renderer that
+    fails to start leaves a half-made GL context whose ``__del__`` fails again when it is
+    collected (a second traceback after the one line): that report is silenced here, where the
+    context is collected."""
+    import gc
+    import mujoco
+    hook, sys.unraisablehook = sys.unraisablehook, lambda _: None
+    try:
+        try:
+            mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
+            return None
+        except Exception as e:
+            name = type(e).__name__
+        gc.collect()  # the context, once the traceback that held it is gone
+        return name
+    finally:
+        sys.unraisablehook = hook
+
+
 def main(argv=None) -> int:
     """Bad input (flags, a run that cannot be read, no OpenGL): one line, exit 2."""
     return errors.guard("render.py", _main, argv)
@@ -127,14 +147,11 @@ def _main(argv) -> int:
     for name in ("width", "height", "fps"):
         if getattr(args, name) < 1:
             raise cli.UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
-    try:
-        import mujoco
-        mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
-    except Exception as e:  # no OpenGL library for headless rendering
+    failure = gl_failure()
+    if failure is not None:  # no OpenGL library for headless rendering
         gl = os.environ["MUJOCO_GL"]
         raise cli.UsageError(f"MuJoCo cannot render headless with MUJOCO_GL={gl} "
-                             f"({type(e).__name__}); install it: "
-                             f"{GL_HINT.get(gl, 'an OpenGL library')}") from None
+                             f"({failure}); install it: {GL_HINT.get(gl, 'an OpenGL library')}")
     from harness import saved
     run = saved.load(args.run, args.row)
     n = run.config["eval_episodes"]
