@@ -8,6 +8,7 @@
     python experiments/figures.py redraw runs/fig-decay-h32-<time>   # new plot code, no run
     python experiments/figures.py run fixed-lambda --no-ppo --curves "λ=0.9,λ=0.8" --out runs/a
     python experiments/figures.py merge runs/a runs/b --out runs/fig-fixed-lambda  # parts
+    python experiments/figures.py run peg --no-ppo --seeds 1 --seed 2 --out runs/peg-seed2
     python experiments/figures.py table results/decay-h32-s1.0 --every 8000
 
 (The earlier one-parser form still works: ``figures.py NAME ...``, ``--list``, ``--table DIR``,
@@ -18,7 +19,8 @@ H, K); a program's grid of traced values (λ0, λF, b) runs vmapped with the see
 Writes figure.png (the panel, mean ± s.e. over seeds), results.json, curves.csv and SHA256SUMS to
 --out, and below it one run folder per program (run.py's files and checkpoints), so a figure
 killed at any point resumes (``resume``). A panel too long for one session runs in parts
-(--curves, each with the panel's baselines) that ``merge`` puts together (harness/parts.py).
+(--curves, each with the panel's baselines; or --seed/--seeds, a few seeds of every curve and
+baseline) that ``merge`` puts together (harness/parts.py).
 """
 
 from __future__ import annotations
@@ -67,7 +69,7 @@ MODES = {
     "list": "list the panels, their paper figure, claim and curves",
     "table": "print a finished figure's summary as a Markdown table",
     "redraw": "rewrite a finished figure's files with this checkout's report code",
-    "merge": "put the finished parts of one figure (--curves runs) together",
+    "merge": "put the finished parts of one figure (--curves or --seed runs) together",
     "status": "say how far a figure or run has got (finished or not, running or not)",
 }
 # The earlier one-parser form, kept as aliases: ``figures.py --table DIR`` is ``figures.py
@@ -111,6 +113,12 @@ def build_parsers() -> dict:
                           "Below 1 every output and the plot's title say it is not the "
                           "paper's protocol")
     run.add_argument("--seeds", type=int, default=3, help="training seeds per curve")
+    run.add_argument("--seed", type=int, default=0,
+                     help="first training seed (the seeds are SEED..SEED+SEEDS-1; each seed's "
+                          "keys depend on its number only): with SEED > 0 or fewer seeds than "
+                          "the figure's, a part of the figure by seeds, for figures.py merge "
+                          "to put together with the parts that ran the other seeds (needs "
+                          "--no-ppo where the panel draws PPO)")
     run.add_argument("--no-ppo", action="store_true",
                      help="skip PPO even where the paper draws its asymptote (PPO is 20M env "
                           "steps per seed at scale 1: about 4-5 min per seed on a 2-core CPU)")
@@ -156,11 +164,14 @@ def build_parsers() -> dict:
     redraw.add_argument("dir", metavar="DIR", help="a finished figure's run folder")
 
     merge = new("merge", "Puts the finished parts of one figure (runs of the same panel and "
-                         "settings with --curves; their folders, or results/ copies that keep "
-                         "their program folders) together into --out, running nothing: each "
-                         "curve from the part that ran it, the baselines from the first part, "
-                         "every part's baselines recorded in results.json. `figures.py --merge "
-                         "DIR ...` is the same command.")
+                         "settings with --curves, or with --seed/--seeds; their folders, or "
+                         "results/ copies that keep their program folders) together into "
+                         "--out, running nothing. Parts by curves: each curve from the part "
+                         "that ran it, the baselines from the first part, every part's "
+                         "baselines recorded in results.json. Parts by seeds (consecutive, "
+                         "disjoint seeds, the same curves): every seed's rows, each method's "
+                         "mean ± s.e. recomputed over all of them, the learned Q of every "
+                         "seed. `figures.py --merge DIR ...` is the same command.")
     merge.add_argument("dirs", nargs="+", metavar="DIR", help="the parts' folders")
     merge.add_argument("--out", default=None,
                        help="output folder; must not exist or be empty "
@@ -240,6 +251,11 @@ def parse_args(argv):
         raise cli.UsageError(f"--scale must be in (0, 1], got {args.scale}")
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed < 0:
+        raise cli.UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.seed > 0 and panels.PANELS[args.name].ppo and not args.no_ppo:
+        raise cli.UsageError("--seed runs a part of the figure, and parts run without PPO; "
+                             "add --no-ppo")
     args.set = parse_sets(args.set)
     return mode, args
 
@@ -288,7 +304,8 @@ def program_args(panel, program, spec, devices, no_progress):
     # figures from before --physics ran on MJX
     settings = dict(program.settings, **({"env": spec["env"]} if spec.get("env") else {}))
     args = cli.settings_namespace(**settings, methods=list(program.methods),
-                                  seeds=spec["seeds"], devices=devices, no_progress=no_progress,
+                                  seeds=spec["seeds"], seed=spec.get("seed", 0),
+                                  devices=devices, no_progress=no_progress,
                                   physics=spec.get("physics", "mjx"))  # None: the task's
     env = _task(args.env)
     sets = spec.get("set", {})
@@ -395,7 +412,8 @@ def merge(folders, out=None):
         if not loaded:
             raise cli.UsageError(f"--merge: no part has program {p.name}'s folder (a results/ "
                                  "copy must keep its program folders)")
-        finished[p.name] = parts.merge_program(p, loaded)
+        finished[p.name] = (parts.merge_seed_program if parts.by_seeds(specs)
+                            else parts.merge_program)(p, loaded)
     store.prepare_out(out)  # checked: earlier results are never overwritten
     store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
     for name, (res, rows) in finished.items():
@@ -475,8 +493,10 @@ def do_status(args, argv) -> int:
         progs = programs_of(panel, spec)
         done = store.sealed(folder)[0]
         part = f", a part ({spec['curves']})" if spec.get("curves") else ""
+        seeds = parts.seed_range(spec)
+        seeds = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}-{seeds[-1]}"
         lines = [f"# {folder}: figure {panel.name} ({panel.paper}), scale {spec['scale']:g}, "
-                 f"{spec['seeds']} seeds, {len(progs)} program(s){part}; "
+                 f"{seeds}, {len(progs)} program(s){part}; "
                  + ("finished" if done else "not finished"), ""]
         for p in progs:
             lines += status.describe(os.path.join(folder, p.name), f"program {p.name}")
@@ -527,6 +547,7 @@ def do_run(args, argv) -> int:
     else:
         panel = panels.PANELS[args.name]
         spec = {"name": panel.name, "scale": args.scale, "seeds": args.seeds,
+                "seed": args.seed,  # the first seed (figures from before it: 0)
                 "ppo": not args.no_ppo, "set": args.set, "devices": args.devices,
                 "physics": args.physics,  # None: each task's default
                 "env": args.env}  # None: the panel's own task

@@ -204,3 +204,54 @@ def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
             (args, r.stderr)
     r = _run("--merge", a, "--out", str(tmp_path / "one"))  # a part alone stays a part
     assert r.returncode == 0 and "still a part: λ 1→0.75" in r.stdout
+
+
+def test_figure_in_seed_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
+    """The tiny figure's H = 64 program as two parts by seeds (--seeds 1, then --seed 1), put
+    together (--merge): every row the whole run's (seed s alone is the computation it is in
+    the batch of two; a batch of one may round differently), each method's mean ± s.e.
+    recomputed over both seeds, both seeds' learned Q in one file in the run's order; gaps and
+    overlaps refused."""
+    import numpy as np
+    from mpqjax import checkpoint
+    curve = ["--curves", "λ 1->0.75"]  # one program (H = 64) keeps the test short
+    a, b, whole = (str(tmp_path / n) for n in ("s0", "s1", "whole"))
+    tiny = [t if t != "2" else "1" for t in TINY]  # --seeds 1
+    for out, extra in [(a, []), (b, ["--seed", "1"])]:
+        r = _run("horizon", *tiny, *curve, *extra, "--out", out)
+        assert r.returncode == 0, r.stderr[-3000:]
+    assert json.load(open(os.path.join(b, "figure.json")))["seed"] == 1
+    r = _run("--merge", a, b, "--out", whole)
+    assert r.returncode == 0 and "still a part: λ 1→0.75" in r.stdout, r.stderr[-3000:]
+    res = json.load(open(os.path.join(whole, "results.json")))
+    assert res["seeds"] == 2 and [p["seeds"] for p in res["parts"]] == [[0], [1]]
+    rows = lambda out: [l.strip().split(",")[:9] for l in open(os.path.join(out, "curves.csv"))
+                        if l.startswith("h64,")]
+    merged, full = rows(whole), [r for r in rows(uninterrupted) if "λ=1" not in r[1]]
+    assert [r[:4] for r in merged] == [r[:4] for r in full]  # program, method, seed, step
+    np.testing.assert_allclose([float(r[4]) for r in merged], [float(r[4]) for r in full],
+                               rtol=1e-3)
+    full_sum = _summary(uninterrupted)
+    for key, row in _summary(whole).items():
+        seeds = row["per_seed_best"]
+        assert row["best_mean"] == pytest.approx(np.mean(seeds), rel=1e-12)
+        assert row["best_se"] == pytest.approx(np.std(seeds, ddof=1) / np.sqrt(2), rel=1e-9)
+        assert seeds == pytest.approx(full_sum[key]["per_seed_best"], rel=1e-3), key
+        assert row["final_mean"] == pytest.approx(full_sum[key]["final_mean"], rel=1e-3), key
+    q = checkpoint.load_q(os.path.join(whole, "h64", "q_final.msgpack"))
+    one = checkpoint.load_q(os.path.join(b, "h64", "q_final.msgpack"))
+    assert [int(r["seed"]) for r in q["rows"]] == [0, 1]
+    leaf = lambda f: np.asarray(jax_leaves(f["params"])[0])
+    assert leaf(q).shape[0] == 2 and np.array_equal(leaf(q)[1], leaf(one)[0])
+    for args, words in [([a, a + "-none"], "no such folder"),
+                        ([a, whole], "seed 0 is in both")]:
+        r = _run("--merge", *args, "--out", str(tmp_path / "refused"))
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+            (args, r.stderr)
+    r = _run("horizon", *tiny, "--seed", "-1", "--out", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "--seed must be >= 0" in r.stderr
+
+
+def jax_leaves(tree):
+    import jax
+    return jax.tree.leaves(tree)

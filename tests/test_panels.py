@@ -103,6 +103,62 @@ def test_a_part_keeps_only_its_curves_and_the_programs_that_have_them():
     assert figures.programs_of(panel, {"ppo": False}) == list(panel.programs)
 
 
+def test_parts_by_seeds_must_be_one_run_of_consecutive_disjoint_seeds():
+    from harness import parts
+    from harness.cli import UsageError
+    spec = lambda seed, seeds, **kw: dict({"name": "peg", "scale": 1.0, "ppo": False, "set": {},
+                                           "physics": None, "env": None, "seed": seed,
+                                           "seeds": seeds}, **kw)
+    old = {k: v for k, v in spec(0, 1).items() if k != "seed"}  # a figure from before --seed
+    merged = parts.merged_spec([old, spec(1, 2)], ["a", "b"], ["k100-h20"])
+    assert (merged["seed"], merged["seeds"]) == (0, 3)
+    assert [p["seeds"] for p in merged["parts"]] == [[0], [1, 2]]
+    for specs, words in [([spec(0, 1), spec(2, 1)], "no part has seed 1"),
+                         ([spec(0, 2), spec(1, 1)], "seed 1 is in both"),
+                         ([spec(0, 1), spec(1, 1, scale=0.5)], "scale"),
+                         ([spec(0, 1), spec(1, 1, curves=["a"])], "curves")]:
+        with pytest.raises(UsageError, match=words):
+            parts.merged_spec(specs, ["a", "b"], ["k100-h20"])
+    with pytest.raises(UsageError, match="runs PPO"):  # where the panel draws it
+        parts.merged_spec([spec(0, 1, ppo=True), spec(1, 1, ppo=True)], ["a", "b"], ["k"], True)
+    assert not parts.by_seeds([old, spec(0, 1, curves=["a"])])  # by curves: the same seeds
+
+
+def test_merge_by_seeds_recomputes_each_methods_summary_over_all_seeds():
+    from harness import parts, report
+    program = panels.PANELS["peg"].programs[0]
+
+    def part(seeds, rewards, invalid):
+        rows = [{"method": m, "seed": s, "env_step": float(st), "reward": rewards[m][i][j],
+                 "success_rate": 0.5} for m in rewards for i, s in enumerate(seeds)
+                for j, st in enumerate([0] if m != "mpq" else [0, 3000])]
+        methods = {m: report.summarize(m, rewards[m], [0] if m != "mpq" else [0, 3000],
+                                       [[0.5] * len(rewards[m][0])] * len(seeds),
+                                       **({"all_invalid_planning_steps": invalid}
+                                          if m == "mpq" else {"planner_bias": 0.0}))
+                   for m in rewards}
+        return {"methods": methods, "timing": {"mpq_run_s": 10.0},
+                "config": {"seeds": len(seeds), "seed": seeds[0]}}, rows
+
+    a = part([0], {"mppi-true": [[-70.0]], "mpq": [[-200.0, -190.0]]}, 2.0)
+    b = part([1, 2], {"mppi-true": [[-72.0], [-74.0]], "mpq": [[-200.0, -180.0], [-200.0, -170.0]]},
+             1.0)
+    res, rows = parts.merge_seed_program(program, [("A", a), ("B", b)])
+    m = res["methods"]
+    assert m["mpq"]["per_seed_final"] == [-190.0, -180.0, -170.0]
+    assert m["mpq"]["final_mean"] == pytest.approx(-180.0)
+    assert m["mpq"]["final_se"] == pytest.approx(10.0 / 3 ** 0.5)
+    assert m["mpq"]["curve_mean"] == pytest.approx([-200.0, -180.0])
+    assert m["mpq"]["all_invalid_planning_steps"] == 3.0
+    assert m["mppi-true"]["final_mean"] == pytest.approx(-72.0) and m["mppi-true"]["planner_bias"] == 0.0
+    assert m["mpq"]["success_final_mean"] == 0.5
+    assert (res["config"]["seeds"], res["config"]["seed"], res["timing"]["mpq_run_s"]) == (3, 0, 20.0)
+    assert [(r["method"], r["env_step"], r["seed"]) for r in rows][:5] == [
+        ("mppi-true", 0.0, 0), ("mppi-true", 0.0, 1), ("mppi-true", 0.0, 2), ("mpq", 0.0, 0),
+        ("mpq", 0.0, 1)]
+    assert res["mpq_from"] == ["A", "B"] and [p["seed"] for p in res["parts"]] == [0, 1]
+
+
 def test_merge_matches_each_parts_biased_baseline_by_its_bias():
     """Fig. 2c in two parts of one b each: each part's "mppi-biased" (its only b) becomes the
     merged figure's "mppi-biased:b=..." of that b; MPPI-true comes from the first part."""

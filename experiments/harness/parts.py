@@ -1,11 +1,17 @@
-"""A figure in parts: some of a panel's curves per run (``--curves``), put together (``--merge``).
+"""A figure in parts: some of a panel's curves per run (``--curves``) or some of its seeds
+(``--seed``, ``--seeds``), put together (``--merge``).
 
-A panel's grid runs as one program, so its cost is the sum of its curves'; on a small machine
-a whole panel can outlast a session. A part runs the curves it names with the panel's MPPI
-baselines and writes a figure folder of its own; ``merge`` builds the whole panel's folder from
-the parts' sealed files only (each program's results.json and curves.csv, no checkpoints), so
-parts made on different days or machines combine, and a results/ copy that keeps its program
-folders is enough.
+A panel's grid runs as one program, so its cost is the sum of its curves' and its seeds'; on a
+small machine a whole panel can outlast a session. A part runs the curves it names with the
+panel's MPPI baselines, or every curve and baseline for the seeds it names, and writes a figure
+folder of its own; ``merge`` builds the whole panel's folder from the parts' sealed files only
+(each program's results.json and curves.csv, no checkpoints), so parts made on different days
+or machines combine, and a results/ copy that keeps its program folders is enough.
+
+Parts by seeds: a seed's PRNG keys depend on its number only (``PRNGKey(seed)``) and every seed
+sees the same validation starts, so seed s run alone is the computation it is inside a batch of
+seeds (a smaller batch may round differently on some CPUs). Their merge concatenates the
+per-seed rows and recomputes every method's summary (mean ± s.e. over all the seeds) from them.
 
 Every MPQ(λ) curve comes unchanged from the one part that ran it. The baselines are the same
 computation in every part (the same seeds and validation starts; one program over the baselines
@@ -23,8 +29,21 @@ import shutil
 from harness import figure_report, progress, report, store
 from harness.cli import UsageError
 
-# settings that must agree between the parts of one figure (devices change rounding only)
+# settings that must agree between the parts of one figure (devices change rounding only);
+# parts by seeds differ in their seeds only
 SAME = ("name", "scale", "seeds", "ppo", "set", "physics", "env")
+SAME_SEED_PARTS = ("name", "scale", "ppo", "set", "physics", "env", "curves")
+
+
+def seed_range(spec) -> range:
+    """The training seeds a figure's settings run (``seed`` absent in figures from before it)."""
+    return range(spec.get("seed", 0), spec.get("seed", 0) + spec["seeds"])
+
+
+def by_seeds(specs) -> bool:
+    """Whether the parts split the figure by seeds (not all the same seeds) rather than by
+    curves."""
+    return len({(s.get("seed", 0), s["seeds"]) for s in specs}) > 1
 
 
 def labels(programs) -> list[str]:
@@ -64,9 +83,11 @@ def merged_spec(specs, folders, all_labels, ppo_drawn=False):
     the whole panel) and ``parts`` naming each part and its curves. ``ppo_drawn``: the panel
     draws PPO's asymptote (a part runs without it)."""
     first = specs[0]
+    if by_seeds(specs):
+        return _seed_parts_spec(specs, folders, all_labels, ppo_drawn)
     for spec, folder in zip(specs[1:], folders[1:]):
-        for k in SAME:
-            if spec.get(k) != first.get(k):
+        for k in SAME + ("seed",):
+            if spec.get(k, 0 if k == "seed" else None) != first.get(k, 0 if k == "seed" else None):
                 raise UsageError(f"--merge: {folder} and {folders[0]} are not parts of one figure "
                                  f"({k}: {spec.get(k)!r} vs {first.get(k)!r})")
     if ppo_drawn and first.get("ppo"):  # a whole figure with PPO is no part
@@ -79,6 +100,7 @@ def merged_spec(specs, folders, all_labels, ppo_drawn=False):
             owner[label] = folder
     union = [label for label in all_labels if label in owner]
     spec = {k: first.get(k) for k in SAME}
+    spec["seed"] = first.get("seed", 0)
     spec["devices"] = first.get("devices")
     if union != all_labels:
         spec["curves"] = union
@@ -86,6 +108,49 @@ def merged_spec(specs, folders, all_labels, ppo_drawn=False):
                       "devices": s.get("devices"), "sha256": s.get("sha256")}
                      for s, f in zip(specs, folders)]
     return spec
+
+
+def _seed_parts_spec(specs, folders, all_labels, ppo_drawn):
+    """merged_spec of parts by seeds: the same curves and settings, disjoint seeds that together
+    are one run of consecutive seeds."""
+    first = specs[0]
+    for spec, folder in zip(specs[1:], folders[1:]):
+        for k in SAME_SEED_PARTS:
+            if spec.get(k) != first.get(k):
+                raise UsageError(f"--merge: {folder} and {folders[0]} are not parts of one figure "
+                                 f"({k}: {spec.get(k)!r} vs {first.get(k)!r})")
+    if ppo_drawn and first.get("ppo"):
+        raise UsageError(f"--merge: {folders[0]} runs PPO; parts by seeds run without it "
+                         "(--no-ppo)")
+    owner = {}
+    for spec, folder in zip(specs, folders):
+        for seed in seed_range(spec):
+            if seed in owner:
+                raise UsageError(f"--merge: seed {seed} is in both {owner[seed]} and {folder}")
+            owner[seed] = folder
+    seeds = sorted(owner)
+    if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        missing = next(s for s in range(seeds[0], seeds[-1]) if s not in owner)
+        raise UsageError(f"--merge: no part has seed {missing} (the parts' seeds must be "
+                         "consecutive)")
+    spec = {k: first.get(k) for k in SAME_SEED_PARTS if k != "curves"}
+    spec.update(seeds=len(seeds), seed=seeds[0], devices=first.get("devices"))
+    if first.get("curves"):
+        spec["curves"] = first["curves"]
+    spec["parts"] = [{"folder": os.path.normpath(f), "curves": s.get("curves") or all_labels,
+                      "seeds": list(seed_range(s)), "devices": s.get("devices"),
+                      "sha256": s.get("sha256")} for s, f in zip(specs, folders)]
+    return spec
+
+
+def summed_timing(loaded):
+    """Every numeric timing of the parts' results (compile and run seconds), added up."""
+    timing = {}
+    for _, (res, _) in loaded:
+        for k, v in res.get("timing", {}).items():
+            if isinstance(v, (int, float)):
+                timing[k] = timing.get(k, 0.0) + v
+    return timing
 
 
 def merge_program(program, loaded):
@@ -119,11 +184,7 @@ def merge_program(program, loaded):
     if missing:
         raise UsageError(f"--merge: program {program.name}: no part has {', '.join(missing)}")
     first = loaded[0][1][0]
-    timing = {}
-    for _, (res, _) in loaded:
-        for k, v in res.get("timing", {}).items():
-            if isinstance(v, (int, float)):
-                timing[k] = timing.get(k, 0.0) + v
+    timing = summed_timing(loaded)
     config = dict(first.get("config", {}), grid=[p.as_dict() for p in program.grid])
     res = dict(first, config=config, timing=timing,
                methods={k: methods[k] for k in base_keys + mpq_keys}, parts=baselines,
@@ -136,6 +197,93 @@ def merge_program(program, loaded):
     order = {k: i for i, k in enumerate(base_keys + mpq_keys)}
     rows.sort(key=lambda r: order.get(r["method"], len(order)))  # stable: seeds, steps kept
     return res, rows
+
+
+# the fields of a method's entry that report.summarize computes from its per-seed curves
+SUMMARY_FIELDS = ("per_seed_final", "per_seed_best", "final_mean", "final_se", "best_mean",
+                  "best_se", "curve_steps", "curve_mean", "success_per_seed_final",
+                  "success_final_mean", "success_final_se", "success_best_mean",
+                  "success_best_se", "success_curve_mean")
+
+
+def merge_seed_program(program, loaded):
+    """(results, rows) of one program of a figure merged from parts by seeds.
+
+    loaded: [(part folder, (results, rows))] in --merge order. The rows are every part's (each
+    (method, seed, env step) once); every method's summary is ``report.summarize`` of them over
+    all the seeds, its other fields (label, planner bias, grid point) the first part's; the
+    timings add up; ``parts`` records each part's seeds, machine and baseline means."""
+    first = loaded[0][1][0]
+    keys = list(first["methods"])
+    for folder, (res, _) in loaded[1:]:
+        if list(res["methods"]) != keys:
+            raise UsageError(f"--merge: program {program.name}: {folder} has the methods "
+                             f"{', '.join(res['methods'])}, {loaded[0][0]} {', '.join(keys)}")
+    order = {k: i for i, k in enumerate(keys)}
+    rows = sorted((r for _, (_, rs) in loaded for r in rs),
+                  key=lambda r: (order.get(r["method"], len(order)), r["env_step"], r["seed"]))
+    methods = {}
+    for k in keys:
+        entry = first["methods"][k]
+        table = {(r["seed"], r["env_step"]): r for r in rows if r["method"] == k}
+        seeds, steps = sorted({s for s, _ in table}), entry["curve_steps"]
+        missing = [(s, st) for s in seeds for st in steps if (s, st) not in table]
+        if missing:
+            raise UsageError(f"--merge: program {program.name}: {k} has no validation at env "
+                             f"step {missing[0][1]} for seed {missing[0][0]} (the parts ran "
+                             "different step counts)")
+        per_val = [[table[(s, st)]["reward"] for st in steps] for s in seeds]
+        success = ([[table[(s, st)]["success_rate"] for st in steps] for s in seeds]
+                   if "success_final_mean" in entry else None)
+        extra = {f: v for f, v in entry.items() if f not in SUMMARY_FIELDS + ("label",)}
+        if "all_invalid_planning_steps" in entry:
+            extra["all_invalid_planning_steps"] = float(sum(
+                res["methods"][k].get("all_invalid_planning_steps", 0.0)
+                for _, (res, _) in loaded))
+        diverged = [dict(res["methods"][k]["diverged"], part=folder)
+                    for folder, (res, _) in loaded if "diverged" in res["methods"][k]]
+        if diverged:
+            extra["diverged"] = diverged[0]
+        methods[k] = report.summarize(entry["label"], per_val, steps, success, **extra)
+    timing = summed_timing(loaded)
+    seeds = sorted({r["seed"] for r in rows})
+    config = dict(first.get("config", {}), seeds=len(seeds), seed=seeds[0])
+    res = dict(first, config=config, timing=timing, methods=methods,
+               parts=[{"folder": folder, "seeds": res.get("config", {}).get("seeds"),
+                       "seed": res.get("config", {}).get("seed", 0),
+                       "final_mean": {k: res["methods"][k]["final_mean"] for k in keys},
+                       "machine": res.get("machine"), "versions": res.get("versions"),
+                       "timing": res.get("timing")} for folder, (res, _) in loaded])
+    if any(k.startswith("mpq") for k in keys):
+        res["mpq_from"] = [folder for folder, _ in loaded]
+    res.pop("baselines_from", None)
+    if "mppi-true" in methods:
+        res["sample_efficiency"] = report.sample_efficiency(methods)
+    res, _ = report.finite_only(res)
+    return res, rows
+
+
+def concat_q(paths, out):
+    """One Q file (``checkpoint.save_q``'s) of the trajectories of parts by seeds, in the order
+    a single run writes them (grid point, then seed)."""
+    import numpy as np
+    import jax
+    from mpqjax import checkpoint
+    files = [checkpoint.load_q(p) for p in paths]
+    entries = [(r, fi, i) for fi, f in enumerate(files) for i, r in enumerate(f["rows"])]
+    points = list(dict.fromkeys(r["grid_point"] for r, _, _ in entries))
+    entries.sort(key=lambda e: (points.index(e[0]["grid_point"]), int(e[0]["seed"])))
+    take = lambda leaves: np.stack([leaves[fi][i] for _, fi, i in entries])
+    gather = lambda name: (None if files[0][name] is None else jax.tree.map(
+        lambda *xs: take(xs), *[f[name] for f in files]))
+    stats = None
+    if files[0]["obs_mean"] is not None:
+        import types
+        stats = types.SimpleNamespace(mean=gather("obs_mean"), std=gather("obs_std"))
+    checkpoint.save_q(out, gather("params"), files[0]["hidden"],
+                      [{"grid_point": r["grid_point"], "seed": int(r["seed"])}
+                       for r, _, _ in entries], stats, ensemble=files[0]["ensemble"],
+                      error_params=gather("error_params"), ready=gather("ready"))
 
 
 def load_part_program(folder, program_name):
@@ -153,10 +301,12 @@ def load_part_program(folder, program_name):
 def write_program(sub, results, rows):
     """A merged program's folder: results.json and curves.csv, sealed (what --redraw, --table
     and a later --merge read), and the learned Q of the one part its MPQ(λ) curves come from,
-    where that part kept it."""
+    where that part kept it (of parts by seeds: every part's, in one file)."""
     os.makedirs(sub, exist_ok=True)
     parts = results.get("mpq_from", [])
-    if len(parts) == 1 and os.path.exists(q := os.path.join(parts[0], os.path.basename(sub),
-                                                            report.Q_FILE)):
-        shutil.copyfile(q, os.path.join(sub, report.Q_FILE))
+    qs = [os.path.join(p, os.path.basename(sub), report.Q_FILE) for p in parts]
+    if len(parts) == 1 and os.path.exists(qs[0]):
+        shutil.copyfile(qs[0], os.path.join(sub, report.Q_FILE))
+    elif len(parts) > 1 and "seeds" in results["parts"][0] and all(map(os.path.exists, qs)):
+        concat_q(qs, os.path.join(sub, report.Q_FILE))  # parts by seeds: every seed's Q
     report.write_results(sub, results, rows)
