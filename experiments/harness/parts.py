@@ -86,8 +86,8 @@ def merged_spec(specs, folders, all_labels, ppo_drawn=False):
     if by_seeds(specs):
         return _seed_parts_spec(specs, folders, all_labels, ppo_drawn)
     for spec, folder in zip(specs[1:], folders[1:]):
-        for k in SAME + ("seed",):
-            if spec.get(k, 0 if k == "seed" else None) != first.get(k, 0 if k == "seed" else None):
+        for k in SAME:  # (their seeds agree: by_seeds said so)
+            if spec.get(k) != first.get(k):
                 raise UsageError(f"--merge: {folder} and {folders[0]} are not parts of one figure "
                                  f"({k}: {spec.get(k)!r} vs {first.get(k)!r})")
     if ppo_drawn and first.get("ppo"):  # a whole figure with PPO is no part
