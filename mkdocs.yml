@@ -28,6 +28,10 @@ nav:
   - Testing and contributing: testing.md
   - Changelog: CHANGELOG.md
   - API reference: api.md
+# results/ (a symlink into the docs) holds run reports pages link to; they are pages, not
+# chapters, so they are served without a place in the navigation.
+not_in_nav: |
+  /results/**/*.md
 hooks:
   - docs/hooks.py
 markdown_extensions:
