@@ -95,31 +95,49 @@ def test_second_signal_stops_at_once(reference_run, tmp_path):
 
 
 SECOND_SIGNAL = """
-import os, signal, sys, time, types
+import ctypes, os, signal, sys, threading, time, types
 sys.path.insert(0, {experiments!r})
 from harness import runner
 s = types.SimpleNamespace(stop=None, script="run.py", resume_root=None, out="runs/x")
 runner.install_signal_handlers(s)
-print("signalled at", time.time(), file=sys.stderr, flush=True)  # after the imports
-os.kill(os.getpid(), signal.SIGTERM)
-assert s.stop == signal.SIGTERM
-os.kill(os.getpid(), signal.SIGTERM)
-time.sleep(10)
+libc = ctypes.CDLL(None)
+mutex = ctypes.create_string_buffer(64)  # a pthread_mutex_t, zeroed: PTHREAD_MUTEX_INITIALIZER
+held = threading.Event()
+def hold():
+    libc.pthread_mutex_lock(mutex)
+    held.set()
+    time.sleep(30)
+def signal_twice():
+    held.wait()
+    print("signalled at", time.time(), file=sys.stderr, flush=True)
+    os.kill(os.getpid(), signal.SIGTERM)
+    for _ in range(500):
+        if s.stop is not None:
+            break
+        time.sleep(0.01)
+    print("first answered:", s.stop == signal.SIGTERM, file=sys.stderr, flush=True)
+    os.kill(os.getpid(), signal.SIGTERM)
+threading.Thread(target=hold, daemon=True).start()
+threading.Thread(target=signal_twice, daemon=True).start()
+held.wait()
+libc.pthread_mutex_lock(mutex)  # the main thread waits inside C, as it does in XLA in a block
 print("not stopped")
 """
 
 
 @pytest.mark.slow  # a subprocess run or a learning check
 def test_second_signal_handler_exits_with_one_line():
-    """The handler alone, in a process of its own: the first signal asks for a stop after the
-    block, the second exits at once (128 + signum) with one line that says how to resume; it
-    used to raise KeyboardInterrupt: a traceback, then a wait for the running XLA program."""
+    """The handler alone, in a process of its own whose main thread waits inside C code (as it
+    does inside XLA for a whole block with C physics, where a Python-level handler ran only when
+    the block ended): the first signal is answered at once and asks for a stop after the block,
+    the second exits at once (128 + signum) with one line that says how to resume."""
     code = SECOND_SIGNAL.format(experiments=EXPERIMENTS)
     r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
     done = time.time()
     assert r.returncode == 143, r.stderr
     t0 = float(r.stderr.split("signalled at ", 1)[1].split()[0])
-    assert done - t0 < 8 and "not stopped" not in r.stdout  # not the 10 s sleep
+    assert done - t0 < 8 and "not stopped" not in r.stdout  # not the 30 s wait
+    assert "first answered: True" in r.stderr
     assert "Traceback" not in r.stderr
     assert "SIGTERM again: stopped now" in r.stderr
     assert "python experiments/run.py --resume runs/x" in r.stderr

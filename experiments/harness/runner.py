@@ -28,6 +28,7 @@ import dataclasses
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from typing import Any, Callable, Optional
@@ -204,26 +205,54 @@ class Session:
         return before + time.perf_counter() - start
 
 
+# The session the signal thread answers for (figures.py runs one session per program) and the
+# thread itself, started once per process.
+_SIGNALS: dict = {"session": None, "thread": None}
+
+
 def install_signal_handlers(session: Session):
     """First SIGINT/SIGTERM: finish the current block, checkpoint, exit. Second: exit at once
-    (the checkpoint of the last validation is kept)."""
+    (the checkpoint of the last validation is kept).
 
-    def handler(signum, frame):
-        if session.stop is not None:
-            # os._exit: a raised KeyboardInterrupt printed a traceback, then the interpreter
-            # waited for the running XLA program anyway. A checkpoint being written now fails
-            # its digest and --resume sets it aside.
-            print(f"{session.script}: {signal.Signals(signum).name} again: stopped now; "
-                  f"resume from the last checkpoint with: {resume_hint(session)}",
-                  file=sys.stderr, flush=True)
-            exit_now(128 + signum)
-        session.stop = signum
-        print(f"\n{session.script}: {signal.Signals(signum).name}: stopping after the current "
-              "block (send it again to stop at once; the last checkpoint is kept)",
+    The answer comes from a thread of its own, woken by ``signal.set_wakeup_fd``: CPython runs a
+    Python-level handler only in the main thread, between bytecodes, and during a block the main
+    thread waits inside XLA (with C physics, for the whole block: minutes on peg), so a handler
+    there answered only when the block ended, and a second signal sent meanwhile arrived merged
+    with the first. C's handler writes each signal's number to the wakeup pipe at once."""
+    _SIGNALS["session"] = session
+    if _SIGNALS["thread"] is not None:
+        return
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)  # the C handler must never block
+    signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: None)  # answered by the thread below
+    thread = threading.Thread(target=_answer_signals, args=(read_fd,), daemon=True,
+                              name="mpqjax-signals")
+    thread.start()
+    _SIGNALS["thread"] = thread
+
+
+def _answer_signals(read_fd: int) -> None:
+    while True:
+        for signum in os.read(read_fd, 64):
+            if signum in (signal.SIGINT, signal.SIGTERM):
+                _on_signal(_SIGNALS["session"], signum)
+
+
+def _on_signal(session: Session, signum: int) -> None:
+    if session.stop is not None:
+        # os._exit: a raised KeyboardInterrupt printed a traceback, then the interpreter
+        # waited for the running XLA program anyway. A checkpoint being written now fails
+        # its digest and --resume sets it aside.
+        print(f"{session.script}: {signal.Signals(signum).name} again: stopped now; "
+              f"resume from the last checkpoint with: {resume_hint(session)}",
               file=sys.stderr, flush=True)
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+        exit_now(128 + signum)
+    session.stop = signum
+    print(f"\n{session.script}: {signal.Signals(signum).name}: stopping after the current "
+          "block (send it again to stop at once; the last checkpoint is kept)",
+          file=sys.stderr, flush=True)
 
 
 def resume_hint(session: Session) -> str:
