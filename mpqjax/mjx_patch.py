@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import sys
 import threading
 from typing import Any, Callable
 
@@ -100,10 +101,34 @@ def barriered(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapped
 
 
-def import_mjx():
+def import_mjx(warp: bool = True):
     """``mujoco.mjx``, imported without the "Failed to import warp" line mujoco-mjx prints on
     stdout when warp-lang is absent (we build every model with ``impl="jax"``; a second process
-    of a run must write nothing). MJX itself is left as it is (``level_barriers``)."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        from mujoco import mjx
+    of a run must write nothing). MJX itself is left as it is (``level_barriers``).
+
+    ``warp=False``, where this call is MJX's first import in the process, also leaves out MJX's
+    optional Warp backend (warp-lang and ``mujoco.mjx.third_party.mujoco_warp``): where warp-lang
+    is installed (the playground extra pulls it in) importing them defines the backend's GPU
+    kernels, about half of MJX's import time on a CPU. MJX then works as it does without
+    warp-lang (``impl="warp"`` is refused); the experiment scripts and the tests pass it, since
+    they run ``impl="jax"`` only. A library import keeps the default, so it never takes the Warp
+    backend from a user's process."""
+    if "mujoco.mjx" in sys.modules:
+        return sys.modules["mujoco.mjx"]
+    blocked = () if warp else ("warp", "mujoco.mjx.third_party.mujoco_warp")
+    saved = {name: sys.modules.get(name, _ABSENT) for name in blocked}
+    try:
+        for name in blocked:
+            sys.modules[name] = None  # an import of it raises ImportError, which MJX expects
+        with contextlib.redirect_stdout(io.StringIO()):
+            from mujoco import mjx
+    finally:
+        for name, module in saved.items():  # a later import of it works as usual
+            if module is _ABSENT:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = module
     return mjx
+
+
+_ABSENT = object()

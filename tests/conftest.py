@@ -17,6 +17,10 @@ os.environ["XLA_FLAGS"] = " ".join(
 import jax  # noqa: E402
 import pytest
 
+from mpqjax.mjx_patch import import_mjx  # noqa: E402
+
+import_mjx(warp=False)  # as the scripts do: MJX without the Warp backend no test runs
+
 _CACHE = os.environ.get("MPQJAX_TEST_CACHE",
                         os.path.join(os.path.dirname(__file__), ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)

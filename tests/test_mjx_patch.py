@@ -79,3 +79,28 @@ def test_the_tasks_step_has_them_and_shallow_trees_do_not(deep):
     m2 = mjx.put_model(shallow, impl="jax")
     d2 = mjx.make_data(shallow, impl="jax")
     assert _barriers(base.mjx_step(), m2, d2) == 0
+
+
+_WARP = """
+import importlib.util, sys
+from mpqjax.mjx_patch import import_mjx
+mjx = import_mjx(warp={warp})
+import mujoco.mjx.warp as w
+has_warp = importlib.util.find_spec("warp") is not None
+print(has_warp, w.WARP_INSTALLED, w.mujoco_warp is not None, mjx is import_mjx())
+if has_warp:
+    import warp  # left out of MJX, not out of the process
+"""
+
+
+@pytest.mark.parametrize("warp", [False, True])
+def test_import_mjx_leaves_out_the_warp_backend_only_when_asked(warp):
+    # a fresh process: the tests' own has already imported MJX (conftest, warp=False)
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-P", "-c", _WARP.format(warp=warp)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    has_warp, installed, backend, same = r.stdout.split()
+    assert same == "True"  # a second call returns the module already imported
+    assert installed == backend == str(warp and has_warp == "True")

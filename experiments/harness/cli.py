@@ -225,6 +225,8 @@ def make_env(name: str, physics: str = "mjx"):
     """``mpqjax.envs.make``, with a task that cannot be built (an optional package's env whose
     model fails to load, say) answered as one line instead of a traceback."""
     import mpqjax.envs as envs
+    from mpqjax.mjx_patch import import_mjx
+    import_mjx(warp=False)  # if MJX is not imported yet: without the Warp backend it never runs
     try:
         return envs.make(name, physics=physics)
     except (KeyError, ImportError) as e:

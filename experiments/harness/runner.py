@@ -44,7 +44,10 @@ from harness.errors import UsageError
 from harness.progress import (LABELS, baseline_label, baseline_specs, grid_of, mpq_key,
                               method_order, model_steps_mpq_block, model_steps_validation,
                               mpq_rows, new_progress, ppo_rows)
-from mpqjax import checkpoint, evaluate, mppi, ppo, sharding, train
+from mpqjax.mjx_patch import import_mjx
+
+import_mjx(warp=False)  # the first MJX import of a script: without the Warp backend it never runs
+from mpqjax import checkpoint, evaluate, mppi, ppo, sharding, train  # noqa: E402
 
 
 class Stop(Exception):

@@ -15,7 +15,10 @@ from brax.training.acme import running_statistics
 
 from harness import cli
 from harness.errors import UsageError
-from mpqjax import checkpoint, evaluate, mppi, train
+from mpqjax.mjx_patch import import_mjx
+
+import_mjx(warp=False)  # the first MJX import of a script: without the Warp backend it never runs
+from mpqjax import checkpoint, evaluate, mppi, train  # noqa: E402
 
 
 @dataclasses.dataclass
