@@ -21,9 +21,12 @@ from commands import hold_folder  # noqa: E402
 
 pytestmark = pytest.mark.slow  # every test here runs the commands in subprocesses
 
+# on C physics: what these tests check is the figure's lifecycle, and a tiny cartpole figure
+# builds in about a third of MJX's time on it (C MuJoCo's programs are not traced through
+# MJX); the CLI's MJX runs are test_cli's
 TINY = ["--set", "steps=8", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "episode_length=10", "--set", "particles=8", "--set", "batch_size=4",
-        "--seeds", "2", "--devices", "1", "--no-progress"]
+        "--seeds", "2", "--devices", "1", "--physics", "c", "--no-progress"]
 
 
 def _run(*args):
