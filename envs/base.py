@@ -16,6 +16,7 @@ a sweep over the bias factor is one compile.
 from __future__ import annotations
 
 import abc
+import functools
 from typing import Any, Optional
 
 import chex
@@ -51,8 +52,16 @@ def mjx_step() -> Any:
     (``mpqjax.small_linalg``: the same physics to float rounding, about 0.7x the time for the
     cartpole; decided at trace time, ``MPQJAX_SMALL_LINALG``)."""
     from mpqjax import small_linalg
+    return _mjx_step(small_linalg.enabled())
+
+
+@functools.lru_cache(maxsize=None)
+def _mjx_step(small: bool) -> Any:
+    """One function object per choice, so ``elementwise_linalg``'s jaxpr cache serves every
+    call site of a process."""
+    from mpqjax import small_linalg
     step = barriered(import_mjx().step)
-    return small_linalg.elementwise_linalg(step) if small_linalg.enabled() else step
+    return small_linalg.elementwise_linalg(step) if small else step
 
 
 def physics_steps(model: Any, data: Any, n: int) -> Any:

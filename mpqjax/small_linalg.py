@@ -183,14 +183,35 @@ def _eval(jaxpr: Any, consts: list, *args: Any) -> list:
 def elementwise_linalg(fn: Callable[..., Any]) -> Callable[..., Any]:
     """``fn`` (positional pytree arguments) with its small ``dot_general``, ``cholesky`` and
     ``triangular_solve`` computed as elementwise arithmetic (module docstring). Every leaf of
-    the arguments is traced, as under ``jax.jit``."""
+    the arguments is traced, as under ``jax.jit``.
+
+    ``fn``'s jaxpr is kept per argument structure, avals and trace-relevant config (as
+    ``jax.jit`` keeps traces), so the wrapped function at its next call site with the same
+    types is not traced again: an MJX step is traced once per process rather than once for
+    every rollout, planner and validation that calls it (the rewrite itself runs at every
+    call, in the caller's trace). ``fn`` must be pure, as under ``jax.jit``; a jaxpr that
+    closes over another trace's values is never kept."""
+    cache: dict = {}
 
     @functools.wraps(fn)
     def wrapped(*args):
         leaves, tree = jax.tree.flatten(args)
-        closed, out_shape = jax.make_jaxpr(
-            lambda *xs: fn(*jax.tree.unflatten(tree, xs)), return_shape=True)(*leaves)
-        outputs = _eval(closed.jaxpr, closed.consts, *leaves)
-        return jax.tree.unflatten(jax.tree.structure(out_shape), outputs)
+        key = (tree, tuple(jax.typeof(x) for x in leaves), _trace_config())
+        hit = cache.get(key)
+        if hit is None:
+            closed, out_shape = jax.make_jaxpr(
+                lambda *xs: fn(*jax.tree.unflatten(tree, xs)), return_shape=True)(*leaves)
+            hit = closed, jax.tree.structure(out_shape)
+            if not any(isinstance(c, jax.core.Tracer) for c in closed.consts):
+                cache[key] = hit
+        closed, out_tree = hit
+        return jax.tree.unflatten(out_tree, _eval(closed.jaxpr, closed.consts, *leaves))
 
     return wrapped
+
+
+def _trace_config() -> tuple:
+    """The config values that change a jaxpr traced from the same avals."""
+    c = jax.config
+    return (c.jax_enable_x64, c.jax_default_matmul_precision, c.jax_numpy_rank_promotion,
+            c.jax_numpy_dtype_promotion)

@@ -128,6 +128,39 @@ def test_transform_rewrites_only_small_linalg_and_keeps_values_and_gradients():
     assert [s for n, s in after if n == "dot_general"] == [((40, 40), (40, 40))]
 
 
+def test_transform_traces_once_per_types_and_never_keeps_another_traces_values():
+    """The jaxpr is kept per argument types (an MJX step is traced once per process), traced
+    again for new shapes or under x64, and a closure over an outer trace's value is not kept
+    (its second call sees the new value, not the first one's tracer)."""
+    calls = []
+
+    def f(m, v):
+        calls.append(1)
+        return m @ v
+
+    wrapped = small_linalg.elementwise_linalg(f)
+    m, v = jnp.eye(3), jnp.arange(3.0)
+    np.testing.assert_allclose(np.asarray(wrapped(m, v)), [0.0, 1.0, 2.0])
+    jax.jit(wrapped)(2 * m, v)  # the same types under another trace: no new trace of f
+    np.testing.assert_allclose(np.asarray(jax.vmap(wrapped, (None, 0))(m, jnp.stack([v, v]))),
+                               [[0.0, 1.0, 2.0]] * 2)
+    assert len(calls) == 1
+    wrapped(jnp.eye(2), v[:2])
+    assert len(calls) == 2
+    with jax.enable_x64(True):
+        wrapped(m, v)
+    assert len(calls) == 3
+
+    box = {}
+    closes = small_linalg.elementwise_linalg(lambda x: box["scale"] * (x @ x))
+
+    def through(scale):
+        box["scale"] = scale  # a tracer of the caller's jit: a const of closes' jaxpr
+        return closes(v)
+    # a new function object per call, so jit traces each (JAX caches traces by function)
+    assert [float(jax.jit(lambda s: through(s))(k)) for k in (1.0, 2.0)] == [5.0, 10.0]
+
+
 def test_cartpole_step_compiles_without_lapack_or_dots(cartpole, monkeypatch):
     """What the rewrite is for: the vmapped MJX step has no LAPACK call or batched dot left,
     and MPQJAX_SMALL_LINALG=0 gives MJX's own code back (the same physics to rounding)."""
