@@ -5,7 +5,8 @@
 # budget. It installs nothing: run it in an environment made with `pip install ".[cuda12,test]"`.
 #
 #   bash experiments/gpu_check.sh               # writes runs/gpu-check-<time>/
-#   bash experiments/gpu_check.sh --dry-run     # every step shrunk (any machine; peg on C physics)
+#   bash experiments/gpu_check.sh --dry-run     # every step shrunk (any machine; C physics for
+#                                               # the peg benchmark and the MPQ(λ) run)
 #
 # Each step has its own time limit (the *_S variables below, in seconds), so a slow step cannot
 # eat the others' time; a run.py step stopped by its limit gets SIGTERM, which checkpoints it
@@ -17,7 +18,7 @@ dry=0
 for arg in "$@"; do
   case "$arg" in
     --dry-run) dry=1 ;;
-    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "gpu_check.sh: error: unknown argument '$arg' (only --dry-run)" >&2; exit 2 ;;
   esac
 done
@@ -32,8 +33,10 @@ summary="$out/summary.txt"
 if [[ "$dry" == "1" ]]; then
   DEVICES_S=60; TESTS_S=300; BENCH_S=300; MPQ_S=300; PPO_S=300
   tests=(tests/test_blend.py)
-  bench=(--seeds 1 --scan-steps 5 --repeats 1 --no-validation --particles 8 --horizon 4)
+  bench=(--seeds 1 --scan-steps 5 --repeats 1 --no-validation --particles 8 --horizon 4
+         --devices 1)
   peg_physics=c  # compiling the peg arm's MJX program takes longer on a CPU than a dry run has
+  run_physics=c  # the dry run checks the steps' plumbing; protocol-cartpole compiles MJX already
   mpq=(--steps 40 --eval-every 20 --eval-episodes 2 --episode-length 20 --seeds 1
        --particles 8 --horizon 4)
   ppo=(--ppo-steps 8000 --ppo-eval-every 4000 --eval-episodes 2 --episode-length 20 --seeds 1)
@@ -44,6 +47,7 @@ else
   tests=(-m "not slow" tests)
   bench=(--seeds 3 --scan-steps 50 --repeats 2)
   peg_physics=mjx
+  run_physics=mjx
   mpq=()                                   # the default protocol: 100k steps, 3 seeds
   ppo=(--ppo-steps 2000000 --ppo-eval-every 40000)
 fi
@@ -65,7 +69,7 @@ step protocol-cartpole "$BENCH_S" python benchmarks/protocol.py --env cartpole -
   "${bench[@]}" --out "$out/protocol-cartpole-mjx.json"
 step protocol-peg "$BENCH_S" python benchmarks/protocol.py --env peg --physics "$peg_physics" \
   "${bench[@]}" --out "$out/protocol-peg-$peg_physics.json"
-step mpq-cartpole "$MPQ_S" python experiments/run.py --env cartpole \
+step mpq-cartpole "$MPQ_S" python experiments/run.py --env cartpole --physics "$run_physics" \
   --methods mpq,mppi-true,mppi-biased "${mpq[@]}" --out "$out/cartpole" --no-progress
 step ppo-cartpole "$PPO_S" python experiments/run.py --env cartpole --methods ppo "${ppo[@]}" \
   --out "$out/cartpole-ppo" --no-progress

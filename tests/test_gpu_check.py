@@ -28,6 +28,7 @@ def test_dry_run_runs_every_step(tmp_path):
         assert json.loads((out / name).read_text())["env"] in ("cartpole", "peg")
     mpq = json.loads((out / "cartpole" / "results.json").read_text())
     assert {"mpq", "mppi-true", "mppi-biased"} <= set(mpq["methods"])
+    assert mpq["physics"] == "c"  # the dry run's choice; the GPU check runs MJX
     assert "ppo" in json.loads((out / "cartpole-ppo" / "results.json").read_text())["methods"]
 
     again = subprocess.run(["bash", SCRIPT, "--dry-run"], env=dict(env(), OUT=str(out)),
