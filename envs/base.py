@@ -111,6 +111,13 @@ class Env(abc.ABC):
     def bias_meaning(self) -> str:
         return self.defaults.bias_meaning
 
+    @functools.cached_property
+    def state_struct(self) -> Any:
+        """One state's shapes and dtypes (``jax.ShapeDtypeStruct`` leaves, no batch axis):
+        ``reset`` on the nominal model under ``jax.eval_shape``, traced once per task object."""
+        return jax.eval_shape(lambda k: self.reset(k, self.nominal_model()),
+                              jax.random.PRNGKey(0))
+
     def __hash__(self):  # static argument of jitted functions: identity is enough
         return id(self)
 

@@ -143,10 +143,14 @@ class PlaygroundTask(Env):
         self.mj_model = self._pg.mj_model
         self.name = PREFIX + env_name
         self.fields = tuple(fields)
-        obs = self._pg.observation_size
-        if not isinstance(obs, int):
-            raise ValueError(f"{env_name}: only flat observations are supported, got {obs}")
-        self.obs_dim = int(obs)
+        # Playground's observation_size traces a reset; this one trace serves it and the
+        # state's size (the memory check), where each costs seconds for an MJX forward pass
+        self.state_struct = jax.eval_shape(self._pg.reset, jax.random.PRNGKey(0))
+        obs = self.state_struct.obs
+        if not hasattr(obs, "shape"):
+            raise ValueError(f"{env_name}: only flat observations are supported, got "
+                             f"{jax.tree.map(lambda x: x.shape, obs)}")
+        self.obs_dim = int(obs.shape[-1])
         self.action_dim = int(self._pg.action_size)
         cfg = self._pg._config
         repeat = int(cfg.get("action_repeat", 1))

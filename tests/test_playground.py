@@ -101,7 +101,9 @@ def test_bias_scales_the_fields_and_reaches_the_physics(task):
 def test_tiny_cli_run_end_to_end(tmp_path):
     out = str(tmp_path / "run")
     r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "run.py"),
-                        "--env", NAME, "--methods", "mpq,mppi-true,mppi-biased", "--steps", "8",
+                        # MPQ(λ) alone (its program plans with MPPI on this task; the
+                        # baselines' runner code is every task's, and test_cli runs it)
+                        "--env", NAME, "--methods", "mpq", "--steps", "8",
                         "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
                         # 16 particles: the default splits them over every core (the path
                         # where Playground's committed reset states once met the mesh)
@@ -111,8 +113,7 @@ def test_tiny_cli_run_end_to_end(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.load(open(os.path.join(out, "results.json")))
     assert res["config"]["env"] == NAME and res["config"]["physics"] == "mjx"
-    for m in ("mpq", "mppi-true", "mppi-biased"):
-        assert np.isfinite(res["methods"][m]["final_mean"])
+    assert np.isfinite(res["methods"]["mpq"]["final_mean"])
 
 
 def test_unknown_playground_name_is_one_line_exit_2(tmp_path):

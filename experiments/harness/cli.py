@@ -9,7 +9,6 @@ Every failure is a ``UsageError``: one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import os
 
@@ -384,13 +383,12 @@ def memory_estimate(args, env, n_traj: int) -> tuple[int, str]:
     return int(parts[which]), which
 
 
-@functools.lru_cache(maxsize=None)
 def reset_state_bytes(env) -> int:
-    """Bytes of one of the task's states (traced once per task: a figure's programs share it)."""
+    """Bytes of one of the task's states (``env.state_struct``: traced once per task object,
+    so a figure's programs share it)."""
     import jax
     import numpy as np
-    state = jax.eval_shape(lambda k: env.reset(k, env.nominal_model()), jax.random.PRNGKey(0))
-    return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state))
+    return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(env.state_struct))
 
 
 def machine_memory() -> int:
