@@ -93,6 +93,7 @@ if has_warp:
 """
 
 
+@pytest.mark.slow  # a fresh Python process per case
 @pytest.mark.parametrize("warp", [False, True])
 def test_import_mjx_leaves_out_the_warp_backend_only_when_asked(warp):
     # a fresh process: the tests' own has already imported MJX (conftest, warp=False)
