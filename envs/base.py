@@ -23,7 +23,7 @@ import chex
 import jax
 import numpy as np
 
-from mpqjax import envs
+from mpqjax import envs, small_linalg
 from mpqjax.envs.defaults import TaskDefaults  # noqa: F401  (plain data; the tasks import it from here)
 from mpqjax.mjx_patch import barriered, import_mjx, level_barriers  # noqa: F401  (the tasks import them from here)
 
@@ -51,7 +51,6 @@ def mjx_step() -> Any:
     XLA:CPU) and, on XLA:CPU, with its small linear algebra as elementwise arithmetic
     (``mpqjax.small_linalg``: the same physics to float rounding, about 0.7x the time for the
     cartpole; decided at trace time, ``MPQJAX_SMALL_LINALG``)."""
-    from mpqjax import small_linalg
     return _mjx_step(small_linalg.enabled())
 
 
@@ -59,7 +58,6 @@ def mjx_step() -> Any:
 def _mjx_step(small: bool) -> Any:
     """One function object per choice, so ``elementwise_linalg``'s jaxpr cache serves every
     call site of a process."""
-    from mpqjax import small_linalg
     step = barriered(import_mjx().step)
     return small_linalg.elementwise_linalg(step) if small else step
 
