@@ -93,7 +93,7 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
     """
     num = jax.tree.leaves(starts)[0].shape[0]
 
-    def episode(k, s0):
+    def episode(k, s0, controller_state):
         def body(carry, k_t):
             s, c_state = carry
             out = controller(k_t, c_state, s)
@@ -106,7 +106,12 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
         _, out = jax.lax.scan(body, (s0, controller_state), jax.random.split(k, episode_length))
         return out
 
-    costs, flags, ess, states = jax.vmap(episode)(jax.random.split(key, num), starts)
+    # The controller's state goes in broadcast to every episode: it becomes per-episode after one
+    # step, and a scan carry that starts shared makes vmap batch the episode's whole body (the
+    # planner's rollouts included) twice while tracing. Same program, cheaper to trace.
+    per_episode = jax.tree.map(lambda x: jnp.broadcast_to(x, (num,) + jnp.shape(x)),
+                               controller_state)
+    costs, flags, ess, states = jax.vmap(episode)(jax.random.split(key, num), starts, per_episode)
     return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs,
                       success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1), states=states)
 

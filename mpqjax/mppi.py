@@ -252,17 +252,29 @@ def rollout(model: Any, state: Any, actions: jax.Array, step_fn: StepFn,
     return costs, jax.tree.map(lambda x: x.astype(costs.dtype), q)
 
 
-def _score_particles(score: Callable[[jax.Array], jax.Array], actions: jax.Array,
-                     axis: Optional[str]) -> jax.Array:
-    """``vmap(score)(actions)`` for actions [N, H, A] -> [N], optionally split over mesh ``axis``.
+def _score_particles(score: Callable[[jax.Array, Any], jax.Array], actions: jax.Array,
+                     state: Any, axis: Optional[str], per_particle: bool) -> jax.Array:
+    """``vmap(score)(actions, state)`` for actions [N, H, A] -> [N], optionally split over mesh
+    ``axis``. ``per_particle``: ``state`` is handed to ``vmap`` broadcast to every particle rather
+    than shared: each particle's rollout is a ``lax.scan`` whose carry becomes per-particle after
+    one step, and a carry that starts shared makes scan's batching rule batch the whole body (the
+    model's step included) twice. The broadcast is the one that rule inserts, so the program is
+    the same; only its tracing is cheaper.
 
     Split: device i of n scores particles [i m, (i + 1) m) with m = ceil(N / n) (the last share is
     padded with copies of particle 0, whose scores are dropped) and writes them into zeros [n m];
     the psum of those adds only zeros to each score, so it is exact and leaves the scores
     replicated on every device.
     """
+    def scores_of(a):
+        if not per_particle:
+            return jax.vmap(score, in_axes=(0, None))(a, state)
+        n = a.shape[0]
+        return jax.vmap(score)(a, jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
+                                               state))
+
     if axis is None:
-        return jax.vmap(score)(actions)
+        return scores_of(actions)
     n = jax.lax.axis_size(axis)
     total = actions.shape[0]
     share = -(-total // n)
@@ -270,7 +282,7 @@ def _score_particles(score: Callable[[jax.Array], jax.Array], actions: jax.Array
         pad = jnp.broadcast_to(actions[:1], (share * n - total,) + actions.shape[1:])
         actions = jnp.concatenate([actions, pad], axis=0)
     start = jax.lax.axis_index(axis) * share
-    mine = jax.vmap(score)(jax.lax.dynamic_slice_in_dim(actions, start, share))
+    mine = scores_of(jax.lax.dynamic_slice_in_dim(actions, start, share))
     placed = jax.lax.dynamic_update_slice_in_dim(jnp.zeros((share * n,), mine.dtype), mine, start, 0)
     return jax.lax.psum(placed, axis)[:total]
 
@@ -343,8 +355,8 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
         jax.eval_shape(q_fn, model, state, jnp.zeros((adim,), mppi_state.mean.dtype)),
         adaptive_lambda.QEstimate)
 
-    def score(actions, lam):
-        costs, q = rollout(model, state, actions, step_fn, q_fn)
+    def score(actions, s, lam):
+        costs, q = rollout(model, s, actions, step_fn, q_fn)
         if adaptive:
             return blended_q(costs, q.q, params.discount, lam)
         return blended_q(costs, q, params.discount, lam)
@@ -365,7 +377,9 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
             zero = jnp.clip(jnp.zeros((1, horizon, adim), mean.dtype),
                             params.action_low, params.action_high)
             actions = jnp.concatenate([actions, zero], axis=0)
-        scores = _score_particles(lambda a: score(a, lam), actions, config.particle_axis)
+        # a whole-horizon Dynamics (a host call) takes the shared state as it is
+        scores = _score_particles(lambda a, s: score(a, s, lam), actions, state,
+                                  config.particle_axis, not isinstance(step_fn, Dynamics))
         w = weights(scores, params.temperature)
         new_mean = ((1.0 - params.step_size) * mean
                     + params.step_size * jnp.tensordot(w, actions, axes=1))

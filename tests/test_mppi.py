@@ -117,3 +117,38 @@ def test_solves_point_mass():
     # doing nothing costs x^2 = 1 every step
     assert float(jnp.sum(costs)) < 0.35 * 60
     assert abs(float(s[0])) < 0.1 and abs(float(s[1])) < 0.2
+
+
+def test_validation_traces_each_scan_body_once():
+    """Under vmap, a scan whose carry starts shared and becomes batched has its whole body batched
+    again (scan's batching fixpoint). Validation vmaps episodes of MPPI, which vmaps particle
+    rollouts: each rollout's state and each episode's warm start go in already batched, so no
+    scan of the episode, the MPPI iterations or the rollouts is batched twice."""
+    from jax._src.interpreters import batching
+    from jax._src.lax.control_flow import loops
+
+    from mpqjax import evaluate
+    env = PointMass()
+    cfg = mppi.MPPIConfig(horizon=3, num_particles=4, action_dim=1)
+    params = mppi.make_params(1, variance=0.5, temperature=0.05, discount=0.99)
+    model = env.nominal_model()
+    starts = jnp.stack([jnp.array([1.0, 0.0]), jnp.array([-0.5, 0.0])])
+    promoted = []
+    rule = batching.fancy_primitive_batchers[loops.scan_p]
+
+    def counting(axis_data, args, dims, **p):
+        outs, out_dims = rule(axis_data, args, dims, **p)
+        carry = slice(p["num_consts"], p["num_consts"] + p["num_carry"])
+        was = [d is batching.not_mapped for d in dims[carry]]
+        now = [d is not batching.not_mapped for d in out_dims[:p["num_carry"]]]
+        promoted.append(sum(w and n for w, n in zip(was, now)))
+        return outs, out_dims
+
+    batching.fancy_primitive_batchers[loops.scan_p] = counting
+    try:
+        jax.make_jaxpr(lambda k: evaluate.run_episodes(k, env, cfg, params, model, model, starts,
+                                                       5).reward)(jax.random.PRNGKey(0))
+    finally:
+        batching.fancy_primitive_batchers[loops.scan_p] = rule
+    # the episode scan and, inside it, the rollout scan (the single MPPI iteration's scan holds it)
+    assert len(promoted) >= 2 and promoted == [0] * len(promoted)
