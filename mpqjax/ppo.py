@@ -127,7 +127,8 @@ def asymptotic(rewards_per_validation: np.ndarray, last: int = 10) -> float:
 
 def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every: int,
           starts: Any, episode_length: int,
-          on_validation: Optional[Callable[[int, float], None]] = None) -> PPOResult:
+          on_validation: Optional[Callable[[int, float], None]] = None,
+          validators: Optional[dict] = None) -> PPOResult:
     """Trains PPO on the true world of ``env`` and validates it every ``eval_every`` env steps.
 
     Args:
@@ -139,6 +140,9 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
       starts: the fixed validation starts (leaves [E, ...]).
       episode_length: steps per training and validation episode.
       on_validation: called with (env_step, mean validation reward) after each validation.
+      validators: a dict shared by the calls of one run (the seeds of a method): the jitted
+        validation is kept there under its settings, so later seeds reuse it instead of
+        tracing it again (Brax builds the same policy network for every seed of a config).
     """
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
@@ -154,7 +158,9 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
         *a, policy_hidden_layer_sizes=config.policy_hidden,
         value_hidden_layer_sizes=config.value_hidden, **kw)
 
-    validate = {}
+    validators = {} if validators is None else validators
+    validate_key = (id(env), config, episode_length, id(starts))
+    last = {}
     steps, rewards, successes, epoch_times, val_times = [], [], [], [], []
     clock = {"t": time.perf_counter()}
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 11)
@@ -162,7 +168,7 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
     def policy_params_fn(step, make_policy, params):
         epoch_times.append(time.perf_counter() - clock["t"])
         t0 = time.perf_counter()
-        if "fn" not in validate:
+        if validate_key not in validators:
             def run(k, p):
                 policy = make_policy(p, deterministic=True)
 
@@ -172,13 +178,13 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
 
                 return evaluation.run_controller(k, env, true_model, starts, episode_length,
                                                  controller, ())
-            validate["fn"] = jax.jit(run)
-        result = validate["fn"](jax.random.fold_in(key, step), params)
+            validators[validate_key] = jax.jit(run)
+        result = validators[validate_key](jax.random.fold_in(key, step), params)
         r = np.asarray(result.reward)
         steps.append(int(step))
         rewards.append(r)
         successes.append(np.asarray(result.success))
-        validate["params"] = params
+        last["params"] = params
         if on_validation is not None:
             on_validation(int(step), float(r.mean()))
         val_times.append(time.perf_counter() - t0)
@@ -211,4 +217,4 @@ def train(env: Any, config: PPOConfig, seed: int, num_timesteps: int, eval_every
     train_s = float(sum(steady))
     steps_per_s = (len(steady) * eval_every / train_s) if steady else float("nan")
     return PPOResult(np.asarray(steps), np.stack(rewards), np.stack(successes), train_s, steps_per_s, compile_s,
-                     validate["params"])
+                     last["params"])

@@ -40,9 +40,12 @@ def test_action_map_covers_the_actuator_range():
 def test_tiny_ppo_run_uses_the_shared_starts(cartpole):
     starts = evaluate.validation_starts(cartpole, 3)
     cfg = ppo.PPOConfig(num_envs=8, unroll_length=5, batch_size=8, num_minibatches=2)
-    seen = []
-    res = ppo.train(cartpole, cfg, 0, 160, 80, starts, 10,
-                    on_validation=lambda step, r: seen.append((step, r)))
+    seen, validators = [], {}
+    first = ppo.train(cartpole, cfg, 0, 160, 80, starts, 10, validators=validators)
+    # a second seed of the run reuses the first one's traced validation
+    res = ppo.train(cartpole, cfg, 1, 160, 80, starts, 10,
+                    on_validation=lambda step, r: seen.append((step, r)), validators=validators)
+    assert len(validators) == 1 and not np.array_equal(first.reward, res.reward)
     assert res.steps.tolist() == [0, 80, 160] and [s for s, _ in seen] == [0, 80, 160]
     assert res.reward.shape == (3, 3) and np.all(np.isfinite(res.reward))
     # the same validation code path as the planners: rerun it by hand on the final policy

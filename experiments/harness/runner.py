@@ -522,6 +522,7 @@ def _ppo_seeds(session, config, bar):
     """The seed loop of run_ppo: train and validate each seed not done yet, checkpoint after each."""
 
     s, args, done = session, session.args, session.prog["ppo_done"]
+    validators = {}  # the seeds share one traced validation
     for seed in s.program.seeds:
         if str(seed) in done:
             continue
@@ -534,7 +535,7 @@ def _ppo_seeds(session, config, bar):
             s.display.scalar(f"ppo/val_reward_seed{seed}", reward, step)
 
         res = ppo.train(s.env, config, seed, args.ppo_steps, args.ppo_eval_every, s.program.starts,
-                        args.episode_length, on_validation)
+                        args.episode_length, on_validation, validators)
         done[str(seed)] = {"steps": res.steps.tolist(),
                            "reward": [float(r) for r in np.asarray(res.reward, np.float32).mean(-1)],
                            "success": [float(r) for r in np.asarray(res.success, np.float32).mean(-1)],
