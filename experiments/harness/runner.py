@@ -307,6 +307,15 @@ def run_methods(session: Session) -> None:
     prog["timing"]["wall_s"] = session.wall_time()
 
 
+def per_row(starts, rows):
+    """The validation starts broadcast to every trajectory of a vmapped program (``rows``: any
+    array whose leading axis is the trajectories). Shared starts would enter the episodes' scan
+    as a carry that becomes per-trajectory, and vmap would batch the whole validation (the
+    planner's rollouts included) twice while tracing; this is the broadcast it would insert."""
+    n = jax.tree.leaves(rows)[0].shape[0]
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), starts)
+
+
 # ------------------------------------------------------------------------- MPPI baselines
 def run_mppi(session: Session, baselines):
     """The MPPI baselines as one program: the planner without Q, vmapped over the planner's bias
@@ -321,7 +330,8 @@ def run_mppi(session: Session, baselines):
     biases = jnp.repeat(jnp.asarray([b for _, b in baselines], jnp.float32), S)
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
     ones = jnp.ones((), jnp.float32)
-    fn = jax.vmap(lambda k, h, starts: base.evaluate(k, None, ones, h, starts), (0, 0, None))
+    fn = lambda k, h, starts: jax.vmap(
+        lambda k, h, starts: base.evaluate(k, None, ones, h, starts))(k, h, per_row(starts, k))
     seed_keys = pr.keys[:S]
     eval_keys = jnp.tile(jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys), (M, 1))
     inputs = (pl.put(eval_keys, True), pl.put(hp_b, True), pl.put(pr.starts, False))
@@ -381,8 +391,9 @@ def compile_mpq(session: Session):
     trainer = train.make_train(session.env, pr.cfg)
     init_fn = jax.jit(pl.split(jax.vmap(trainer.init), (True, True)))
     # One program for every block; do_train=False gives the validation at env step 0.
-    block_fn = jax.jit(pl.split(jax.vmap(trainer.train_block, (0, 0, None, None)),
-                                (True, True, False, False)), donate_argnums=0)
+    block = lambda state, hp, starts, do_train: jax.vmap(trainer.train_block, (0, 0, 0, None))(
+        state, hp, per_row(starts, state.step), do_train)
+    block_fn = jax.jit(pl.split(block, (True, True, False, False)), donate_argnums=0)
     inputs = {"hp": pl.put(pr.hp, True), "starts": pl.put(pr.starts, False),
               True: pl.put(jnp.bool_(True), False), False: pl.put(jnp.bool_(False), False)}
     state = init_fn(pl.put(pr.keys, True), inputs["hp"])
