@@ -78,3 +78,11 @@ def lambdas(log_var_q: chex.Array, log_var_m: chex.Array, discount: chex.Numeric
 
     _, lam = jax.lax.scan(back, log_var_q[-1], (log_var_q[:-1], log_var_m), reverse=True)
     return lam
+
+
+def one_step(estimate: QEstimate) -> jax.Array:
+    """The one-step weight at (s, a): λ of a horizon of one, σ_Q² / (σ_Q² + σ_M²) (1 where both
+    are 0 or both unknown). What the training and validation curves report as the rule's λ at
+    the states a run visits (its per-horizon-step λ_i also carry the blend's own error)."""
+    lam = jax.nn.sigmoid(estimate.log_var_q - estimate.log_var_m)
+    return jnp.where(jnp.isnan(lam), 1.0, lam)

@@ -14,7 +14,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from mpqjax import mppi
+from mpqjax import adaptive_lambda, mppi
 
 VALIDATION_SEED = 20210503  # shared by every method and run; never derived from a training seed
 
@@ -31,13 +31,15 @@ class EvalResult(NamedTuple):
     (see ``succeeded``; all False for a task without a success condition); ess: [E] the mean over
     the episode's steps of the planner's effective sample size 1 / sum_k w_k^2 (NaN for a
     controller without sample weights, e.g. a PPO policy); states: with ``keep_states``, the
-    state after each action (s_1 .. s_L), leaves [E, L, ...], else None."""
+    state after each action (s_1 .. s_L), leaves [E, L, ...], else None; lambda_: [E, L] the λ
+    a controller reports at each (s_t, a_t) (the adaptive rule's one-step λ), else None."""
 
     reward: jax.Array
     cost: jax.Array
     success: jax.Array
     ess: jax.Array
     states: Any = None
+    lambda_: Any = None
 
 
 def longest_run(flags: jax.Array) -> jax.Array:
@@ -68,7 +70,8 @@ def succeeded(env: Any, flags: jax.Array) -> jax.Array:
 
 
 # A controller for validation: (key, controller_state, env_state) -> (action, controller_state),
-# or (action, controller_state, ess) for a sampling planner that reports its weights' ESS.
+# or (action, controller_state, ess) for a sampling planner that reports its weights' ESS, or
+# (action, controller_state, ess, λ) for one that also reports the λ it blended with.
 Controller = Callable[[chex.PRNGKey, Any, Any], tuple[jax.Array, Any]]
 
 
@@ -84,12 +87,14 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
       starts: start states, leaves [E, ...].
       episode_length: L steps per episode.
       controller: ``(key, c_state, s) -> (action [A], c_state)``, or ``(action, c_state, ess
-        [])`` to report a planner's effective sample size.
+        [])`` to report a planner's effective sample size, or ``(action, c_state, ess [], λ
+        [])`` to report its λ at (s, action) too.
       controller_state: its initial state (shared by every episode), e.g. the planner's warm start.
       keep_states: also return every state of every episode (static; for rendering an episode).
     Returns:
-      ``EvalResult`` with reward [E], cost [E, L], success [E] and ess [E]; success is judged on
-      the states reached after each action (s_1 .. s_L).
+      ``EvalResult`` with reward [E], cost [E, L], success [E], ess [E] and (from a controller
+      that reports it) lambda_ [E, L]; success is judged on the states reached after each
+      action (s_1 .. s_L).
     """
     num = jax.tree.leaves(starts)[0].shape[0]
 
@@ -99,9 +104,10 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
             out = controller(k_t, c_state, s)
             action, c_state = out[:2]
             ess = out[2] if len(out) > 2 else jnp.float32(jnp.nan)
+            lam = out[3] if len(out) > 3 else None
             s, cost = env.step(true_model, s, action)
             return (s, c_state), (cost, env.in_success(true_model, s), ess,
-                                  s if keep_states else None)
+                                  s if keep_states else None, lam)
 
         _, out = jax.lax.scan(body, (s0, controller_state), jax.random.split(k, episode_length))
         return out
@@ -111,9 +117,11 @@ def run_controller(key: chex.PRNGKey, env: Any, true_model: Any, starts: Any, ep
     # planner's rollouts included) twice while tracing. Same program, cheaper to trace.
     per_episode = jax.tree.map(lambda x: jnp.broadcast_to(x, (num,) + jnp.shape(x)),
                                controller_state)
-    costs, flags, ess, states = jax.vmap(episode)(jax.random.split(key, num), starts, per_episode)
+    costs, flags, ess, states, lam = jax.vmap(episode)(jax.random.split(key, num), starts,
+                                                       per_episode)
     return EvalResult(reward=jnp.sum(env.reward(costs), axis=-1), cost=costs,
-                      success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1), states=states)
+                      success=succeeded(env, flags), ess=jnp.mean(ess, axis=-1), states=states,
+                      lambda_=lam)
 
 
 def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: mppi.MPPIParams,
@@ -122,12 +130,21 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
     """Closed-loop MPPI / MPQ(lambda) episodes: plan on ``planner_model``, act on ``true_model``.
 
     ``params.lambda_`` is used as given (frozen during validation); ``q_fn`` None is plain MPPI.
+    A ``q_fn`` of the adaptive λ (it returns an ``adaptive_lambda.QEstimate``) also gives the
+    rule's one-step λ at each (s_t, a_t), on the planner's model (``EvalResult.lambda_``).
     Every episode starts from a zero warm start. See ``run_controller`` for the shapes.
     """
+    s0 = jax.tree.map(lambda x: x[0], starts)
+    adaptive = q_fn is not None and isinstance(
+        jax.eval_shape(q_fn, planner_model, s0, jnp.zeros((config.action_dim,), jnp.float32)),
+        adaptive_lambda.QEstimate)
 
     def planner(k, plan_state, s):
         action, plan_state, info = mppi.plan(k, config, params, plan_state, planner_model, s,
                                              mppi.planner_dynamics(env), q_fn)
+        if adaptive:
+            return (action, plan_state, info.ess,
+                    adaptive_lambda.one_step(q_fn(planner_model, s, action)))
         return action, plan_state, info.ess
 
     return run_controller(key, env, true_model, starts, episode_length, planner,

@@ -256,6 +256,10 @@ class BlockMetrics(NamedTuple):
     eval_lambda: jax.Array  # []
     eval_ess: jax.Array  # [E] the planner's mean effective sample size over each episode
     step: jax.Array  # [] env steps taken when validating
+    # [4] λ at the validation's states: mean, 10th, 50th and 90th percentile over every (s_t,
+    # a_t) of its episodes; the adaptive rule's one-step λ there (``adaptive_lambda.one_step``),
+    # or the frozen λ_t four times under the schedule
+    eval_lambda_states: jax.Array
 
 
 def diverged(metrics: BlockMetrics, discount: float, factor: float = 10.0,
@@ -435,9 +439,8 @@ class Trainer:
             model_next, model_cost = env.step(biased_model, state.env_state, action)
             pending = pending._replace(model_cost=model_cost,
                                        model_next_obs=env.observe(biased_model, model_next))
-            estimate = self.q_fn(planner_q, obs_stats)(biased_model, state.env_state, action)
-            lam = jax.nn.sigmoid(estimate.log_var_q - estimate.log_var_m)
-            lam = jnp.where(jnp.isnan(lam), 1.0, lam)
+            lam = adaptive_lambda.one_step(
+                self.q_fn(planner_q, obs_stats)(biased_model, state.env_state, action))
 
         buffer = state.buffer
         if cfg.use_q and cfg.exact_targets:
@@ -571,10 +574,14 @@ class Trainer:
         lam = self.lambda_at(state.step, hparams)
         result = self.evaluate(jax.random.fold_in(state.key, 1), self.planner_q(state), lam,
                                hparams, starts, state.obs_stats)
+        lam_states = jnp.full((4,), lam, jnp.float32)
         if self.adaptive:  # no λ_t: the block's mean one-step λ at the states it visited
             lam = jnp.where(state.step > 0, train_mean.lambda_, 1.0)
+            at = result.lambda_.reshape(-1)
+            lam_states = jnp.concatenate([jnp.mean(at)[None],
+                                          jnp.quantile(at, jnp.array([0.1, 0.5, 0.9]))])
         return state, BlockMetrics(train_mean, train_max, result.reward, result.success, lam,
-                                   result.ess, state.step)
+                                   result.ess, state.step, lam_states)
 
     def train(self, key: chex.PRNGKey, hparams: HParams, starts: Any) -> tuple[TrainState, BlockMetrics]:
         """The whole run as one program: validation at step 0, then ``num_blocks`` blocks.

@@ -75,6 +75,15 @@ def _toy_dynamics(model, s, a):
     return s + model * a, jnp.sum(s ** 2) + 0.1 * jnp.sum(a ** 2)
 
 
+def test_one_step_lambda_limits():
+    """σ_Q² / (σ_Q² + σ_M²) in logs: an exact Q gives 0, an exact model 1, both unknown 1."""
+    est = lambda q, m: adaptive_lambda.QEstimate(jnp.zeros(()), jnp.float32(q), jnp.float32(m))
+    assert float(adaptive_lambda.one_step(est(np.log(3.0), np.log(1.0)))) == pytest.approx(0.75)
+    assert float(adaptive_lambda.one_step(est(-np.inf, 0.0))) == 0.0
+    assert float(adaptive_lambda.one_step(est(0.0, -np.inf))) == 1.0
+    assert float(adaptive_lambda.one_step(est(np.inf, np.inf))) == 1.0
+
+
 def test_plan_with_a_q_estimate():
     """A QEstimate with no error anywhere plans as λ = 1 (MPC with the terminal Q); with an exact
     Q and a wrong model, as λ = 0 (greedy in Q); scores use the estimate's Q."""
@@ -164,6 +173,11 @@ def test_a_tiny_adaptive_run(adaptive_run):
     assert block._cache_size() == n == 1
     assert b2.eval_reward.shape == (3,) and bool(jnp.all(jnp.isfinite(b2.eval_reward)))
     assert 0.0 < float(b2.eval_lambda) <= 1.0
+    # λ at the validation's states: 1 everywhere before the rule started (30 steps, buffer of
+    # 40), then the rule's, spread over the states (mean, 10th, 50th, 90th percentile)
+    np.testing.assert_array_equal(b1.eval_lambda_states, np.ones(4))
+    mean, p10, p50, p90 = (float(v) for v in b2.eval_lambda_states)
+    assert 0.0 < p10 <= p50 <= p90 <= 1.0 and p10 < 1.0 and p10 <= mean <= 1.0
 
 
 def test_config_checks():
@@ -194,6 +208,16 @@ def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
                      "--batch-size", "4", "--buffer-size", "8", "--methods", "mpq",
                      "--physics", "c", "--no-progress", "--out", out)
     assert r.returncode == 0, r.stderr[-2000:]
+    # curves.csv carries λ at each validation's states; curves.png draws it beside the reward
+    import csv
+    from PIL import Image
+    rows = list(csv.DictReader(open(os.path.join(out, "curves.csv"))))
+    stats = [[float(row[k]) for k in ("val_lambda_p10", "val_lambda_p50", "val_lambda_p90")]
+             for row in rows]
+    assert [row["env_step"] for row in rows] == ["0", "20", "40"]
+    assert stats[0] == [1.0, 1.0, 1.0]  # step 0: the rule has not started
+    assert all(0.0 < lo <= med <= hi <= 1.0 for lo, med, hi in stats) and stats[2][0] < 1.0
+    assert Image.open(os.path.join(out, "curves.png")).size[0] > 1200  # two panels
     tool = os.path.join(commands.EXPERIMENTS, "lambda_map.py")
     png = str(tmp_path / "map.png")
     m = subprocess.run([sys.executable, tool, out, "--out", png, "--size", "5"],
@@ -207,3 +231,47 @@ def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
     again = subprocess.run([sys.executable, tool, out, "--out", png], capture_output=True,
                            text=True, timeout=120, env=commands.env())
     assert again.returncode == 2 and "exists" in again.stderr
+
+
+def test_a_figure_with_the_adaptive_rule_draws_lambda_over_training(tmp_path):
+    """figure_report draws a λ column beside the reward when a program runs the adaptive rule
+    and its rows carry λ at the validation's states; a figure of rows from before that has none."""
+    import os
+    import sys
+    from types import SimpleNamespace as NS
+    from PIL import Image
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "experiments"))
+    from harness import figure_report
+
+    def rows(method, with_lambda):
+        out = []
+        for seed in (0, 1):
+            for step, lam in ((0, 1.0), (4, 0.9), (8, 0.8)):
+                r = {"method": method, "seed": seed, "env_step": step, "reward": -100.0 + step,
+                     "lambda": lam, "val_lambda": None, "val_lambda_p10": None,
+                     "val_lambda_p50": None, "val_lambda_p90": None}
+                if with_lambda:
+                    r.update(val_lambda=lam, val_lambda_p10=lam - 0.2, val_lambda_p50=lam,
+                             val_lambda_p90=min(lam + 0.05, 1.0))
+                out.append(r)
+        return out
+
+    def results(label):
+        return {"methods": {"mpq": {"label": label, "curve_steps": [0, 4, 8]}}}
+
+    panel = NS(kind="curves", name="adaptive-lambda", paper="beyond the paper", reference=None,
+               env="cartpole")
+    grid = [NS(bias=-0.5)]
+    plan = [(NS(name="h32", grid=grid, methods=["mpq"]), NS(horizon=32, lambda_rule="schedule",
+                                                             eval_episodes=2)),
+            (NS(name="h32-adaptive", grid=grid, methods=["mpq"]),
+             NS(horizon=32, lambda_rule="adaptive", eval_episodes=2))]
+    fig_results = {"summary": [], "steps": 8, "protocol": "tiny", "seeds": 2}
+    sizes = []
+    for logged in (True, False):
+        finished = {"h32": (results("MPQ(λ), λ 1→0.75"), rows("mpq", logged)),
+                    "h32-adaptive": (results("MPQ(λ), adaptive λ"), rows("mpq", logged))}
+        path = str(tmp_path / f"fig-{logged}.png")
+        figure_report.draw(panel, fig_results, plan, finished, path)
+        sizes.append(Image.open(path).size[0])
+    assert sizes[0] > 1.5 * sizes[1]  # the λ column, only where λ was logged

@@ -264,7 +264,7 @@ def _block(loss=1.0, target=10.0, cost=1.0, reward=-5.0):
     mean = z._replace(loss=jnp.full(2, loss))
     mx = z._replace(target_abs=jnp.full(2, target), cost=jnp.full(2, cost))
     return train.BlockMetrics(mean, mx, jnp.full((2, 3), reward), jnp.zeros((2, 3), bool),
-                              jnp.ones(2), jnp.ones((2, 3)), jnp.full(2, 8))
+                              jnp.ones(2), jnp.ones((2, 3)), jnp.full(2, 8), jnp.ones((2, 4)))
 
 
 def test_divergence_detection():

@@ -91,6 +91,7 @@ def test_second_call_compiles_nothing(cart_run):
     assert int(m2.step) == 24
     assert m2.eval_reward.shape == (2,) and bool(jnp.all(jnp.isfinite(m2.eval_reward)))
     assert float(m2.eval_lambda) == pytest.approx(0.8, rel=1e-5)
+    np.testing.assert_array_equal(m2.eval_lambda_states, np.full(4, m2.eval_lambda))  # frozen λ_t
 
 
 def test_vmap_over_seeds_matches_single_runs(cart_run):

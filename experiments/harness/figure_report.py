@@ -11,10 +11,11 @@ import json
 import os
 
 from harness import published, report, store
+from harness.progress import VAL_LAMBDA
 
 FIELDS = ["program"] + report.CSV_FIELDS  # a figure's curves.csv: its programs' rows, named
 NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "val_ess",
-           "train_cost")
+           "train_cost", *VAL_LAMBDA)
 
 
 def load_run(folder):
@@ -152,7 +153,12 @@ def _title(panel, results):
 def _draw_curves(panel, results, plan, finished, plt):
     import numpy as np
     has_success = any("success_final_mean" in r for r in results["summary"])
-    fig, axes = plt.subplots(1, 1 + has_success, figsize=(8 + 6 * has_success, 5.2), dpi=120,
+    # a panel with the adaptive λ draws λ over training too, every MPQ(λ) curve's (not for
+    # runs from before the validation's λ was logged)
+    has_lambda = any(a.lambda_rule == "adaptive" and any(
+        r.get("val_lambda") is not None for r in finished[p.name][1]) for p, a in plan)
+    fig, axes = plt.subplots(1, 1 + has_success + has_lambda,
+                             figsize=(8 + 6 * (has_success + has_lambda), 5.2), dpi=120,
                              squeeze=False)
     n_curves = sum(1 for p, _ in plan for _ in p.grid if "mpq" in p.methods)
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(n_curves, 1)))
@@ -174,6 +180,7 @@ def _draw_curves(panel, results, plan, finished, plt):
             if "mpq" in program.methods:
                 bias_color.setdefault(point.bias, colors[i])
                 i += 1
+    lam_curves = []
     for col, success in enumerate([False] + [True] * has_success):
         key, prefix = ("success_rate", "success_") if success else ("reward", "")
         curves, baselines, i = [], [], 0
@@ -187,6 +194,9 @@ def _draw_curves(panel, results, plan, finished, plt):
                 if "diverged" in r:
                     label += f" (diverged at {r['diverged']['step']:,})"
                 curves.append((x, y, colors[i], label))
+                if has_lambda and not success:
+                    curve = report.lambda_curve(rows, m, x, colors[i], label)
+                    lam_curves += [curve] if curve is not None else []
                 i += 1
             if panel.reference is None or program.name == panel.reference:
                 for m, r in res["methods"].items():
@@ -205,6 +215,9 @@ def _draw_curves(panel, results, plan, finished, plt):
         report.draw_curves(axes[0, col], curves, baselines, steps=results["steps"],
                            success=success,
                            ylabel=f"{ylabel} ({plan[0][1].eval_episodes} validation episodes)")
+    if has_lambda:
+        report.draw_lambda(axes[0, -1], lam_curves, steps=results["steps"])
+        axes[0, -1].set_title("λ over training", fontsize=10)
     axes[0, 0].set_title(_title(panel, results), fontsize=9.5)
     return fig
 

@@ -15,6 +15,10 @@ from typing import Optional
 
 from harness.config import SCHEMA, RunConfig
 
+# λ at a validation's states, per MPQ(λ) trajectory: the mean and the 10th, 50th and 90th
+# percentiles over every step of its episodes (the adaptive rule's one-step λ, or the frozen λ_t
+# of the schedule four times); validations recorded before they were logged have none
+VAL_LAMBDA = ("val_lambda", "val_lambda_p10", "val_lambda_p50", "val_lambda_p90")
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
 
@@ -115,8 +119,9 @@ def mpq_rows(prog):
                        "reward": h["reward"][i], "lambda": h["lambda"][i],
                        "q_loss": h["q_loss"][i], "ess": h["ess"][i],
                        "train_cost": h["train_cost"][i]}
-                if "val_ess" in h:  # validations recorded before it was logged have none
-                    row["val_ess"] = h["val_ess"][i]
+                for k in ("val_ess",) + VAL_LAMBDA:  # absent from older records
+                    if k in h:
+                        row[k] = h[k][i]
                 if prog.get("has_success"):
                     row["success_rate"] = h["success"][i]
                 rows.append(row)

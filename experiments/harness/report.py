@@ -14,11 +14,13 @@ import os
 import platform
 
 from harness import store
+from harness.progress import VAL_LAMBDA
 
 # ess: the planner's effective sample size 1 / sum w^2 over a block's training steps (mean);
 # val_ess: the same over a validation's planning steps (every method, baselines included)
+# val_lambda*: λ at a validation's states (progress.VAL_LAMBDA)
 CSV_FIELDS = ["method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss", "ess",
-              "val_ess", "train_cost", "flags"]
+              "val_ess", "train_cost", "flags", *VAL_LAMBDA]
 
 
 def mean_se(values):
@@ -254,6 +256,41 @@ def draw_curves(ax, curves, baselines, *, steps, ylabel, success=False):
         ax.legend(loc="lower right", fontsize=7.5 if many else 9, ncol=2 if many else 1)
 
 
+def lambda_curve(rows, method, x, color, label):
+    """A ``draw_lambda`` curve of one MPQ(λ) method from curves.csv rows, or None where its rows
+    predate the validation's λ (progress.VAL_LAMBDA)."""
+    import numpy as np
+    stats = {k: seed_curves(rows, method, k)[1] for k in VAL_LAMBDA}
+    if not stats["val_lambda"].size or np.all(np.isnan(stats["val_lambda"])):
+        return None
+    return x, stats, seed_curves(rows, method, "lambda")[1], color, label
+
+
+def draw_lambda(ax, curves, *, steps):
+    """λ over training, the run plot's and the figure plot's alike: for each MPQ(λ) curve (x [P],
+    {progress.VAL_LAMBDA key: [seeds, P]}, training λ [seeds, P], colour, label), the mean over
+    seeds of λ at each validation's states (solid), the band from its 10th to its 90th
+    percentile over those states (the seeds' means of each), and the λ of the training steps
+    before it (dotted; the adaptive rule's mean one-step λ at the states it visited). A
+    schedule's λ is one number per validation, so its band is a line."""
+    import numpy as np
+    for x, stats, trained, color, label in curves:
+        mean = np.nanmean(stats["val_lambda"], axis=0)
+        ax.plot(x, mean, color=color, lw=2, label=label,
+                **({"marker": "o", "ms": 4, "clip_on": False} if len(x) <= 8 else {}))
+        ax.fill_between(x, np.nanmean(stats["val_lambda_p10"], axis=0),
+                        np.nanmean(stats["val_lambda_p90"], axis=0), color=color, alpha=0.2,
+                        lw=0)
+        ax.plot(x[1:], np.nanmean(trained, axis=0)[1:], color=color, lw=1, ls=":")
+    ax.set_xlim(0, steps)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training steps (real env steps)")
+    ax.set_ylabel("λ at the validation's states\n(mean; band: 10th-90th percentile)")
+    ax.plot([], [], color="0.4", lw=1, ls=":", label="λ of the training steps before it")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8)
+
+
 def off_scale_bottom(values):
     """The y-axis bottom that leaves out isolated outliers, or None when there are none.
 
@@ -332,7 +369,14 @@ def plot(results, rows, path, args):
     methods = results["methods"]
     has_ppo = "ppo" in methods
     has_success = any("success_final_mean" in r for r in methods.values())
-    n_panels = 1 + has_success + has_ppo
+    lam_curves = []
+    if args.lambda_rule == "adaptive":
+        for i, m in enumerate(k for k in methods if k.startswith("mpq")):
+            curve = lambda_curve(rows, m, np.array(methods[m]["curve_steps"]),
+                                 "tab:blue" if m == "mpq" else f"C{i}",
+                                 "MPQ(λ), adaptive λ" if m == "mpq" else methods[m]["label"])
+            lam_curves += [curve] if curve is not None else []
+    n_panels = 1 + has_success + has_ppo + bool(lam_curves)
     fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 4.5), dpi=120, squeeze=False)
     ax = axes[0, 0]
     _run_panel(ax, results, rows, args, success=False)
@@ -344,6 +388,10 @@ def plot(results, rows, path, args):
         ax_s = axes[0, 1]
         _run_panel(ax_s, results, rows, args, success=True)
         ax_s.set_title("success rate", fontsize=10)
+    if lam_curves:
+        ax_l = axes[0, 1 + has_success]
+        draw_lambda(ax_l, lam_curves, steps=args.steps)
+        ax_l.set_title("the adaptive rule's λ", fontsize=10)
     if has_ppo:
         ax2 = axes[0, n_panels - 1]
         band(ax2, np.maximum(np.array(methods["ppo"]["curve_steps"]), 1),

@@ -41,9 +41,9 @@ from tqdm import tqdm
 from harness import cli, cluster, report, store
 from harness.config import SCHEMA, RunConfig
 from harness.errors import UsageError
-from harness.progress import (LABELS, baseline_label, baseline_specs, grid_of, mpq_key,
+from harness.progress import (LABELS, VAL_LAMBDA, baseline_label, baseline_specs, grid_of,
                               method_order, model_steps_mpq_block, model_steps_validation,
-                              mpq_rows, new_progress, ppo_rows)
+                              mpq_key, mpq_rows, new_progress, ppo_rows)
 from mpqjax.mjx_patch import import_mjx
 
 import_mjx(warp=False)  # the first MJX import of a script: without the Warp backend it never runs
@@ -379,6 +379,8 @@ def _block_record(metrics):
             "lambda": traj_mean(metrics.eval_lambda), "q_loss": traj_mean(metrics.train.loss),
             "ess": traj_mean(metrics.train.ess), "val_ess": traj_mean(metrics.eval_ess),
             "train_cost": traj_mean(metrics.train.cost),
+            **{k: traj_mean(np.asarray(metrics.eval_lambda_states)[..., i])
+               for i, k in enumerate(VAL_LAMBDA)},
             "invalid_particles": traj_mean(metrics.train.invalid),
             "all_invalid_steps": traj_mean(metrics.train.all_invalid)}
 
