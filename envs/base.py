@@ -28,8 +28,6 @@ from mpqjax.envs.defaults import TaskDefaults  # noqa: F401  (plain data; the ta
 from mpqjax.mjx_patch import barriered, import_mjx, level_barriers  # noqa: F401  (the tasks import them from here)
 
 
-
-
 PHYSICS = envs.PHYSICS  # the backends, named once with the registry
 
 
@@ -60,6 +58,25 @@ def _mjx_step(small: bool) -> Any:
     call site of a process."""
     step = barriered(import_mjx().step)
     return small_linalg.elementwise_linalg(step) if small else step
+
+
+def traced_once(fn: Any) -> Any:
+    """``fn`` (positional pytree arguments) with its trace kept per argument types. Under a
+    transformation (an argument is a tracer) it is bound through ``jax.jit(fn, inline=True)``:
+    the next call site with the same types (every rollout, planner and validation of a program
+    steps a task) reuses the jaxpr, and ``vmap`` its batched form, instead of tracing ``fn``
+    again; the equations are inlined into the caller's jaxpr as a direct call would emit them,
+    so the program is the same. On concrete arrays ``fn`` runs as it is, op by op. ``fn`` must
+    be pure, as under ``jax.jit``."""
+    jitted = jax.jit(fn, inline=True)
+
+    @functools.wraps(fn)
+    def wrapped(*args):
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+            return jitted(*args)
+        return fn(*args)
+
+    return wrapped
 
 
 def physics_steps(model: Any, data: Any, n: int) -> Any:

@@ -35,6 +35,7 @@ model is the one the compiled step uses (tests/test_playground.py checks it agai
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Any
 
 import chex
@@ -202,15 +203,29 @@ class PlaygroundTask(Env):
         return contextlib.nullcontext() if self._c is None else stepped_by(self._c_step)
 
     def reset(self, key: chex.PRNGKey, model: Any) -> Any:
-        with on_model(self._pg, model) as env, level_barriers(), self._physics():
-            return env.reset(key)
+        return self._reset(key, model)
 
     def step(self, model: Any, state: Any, action: jax.Array) -> tuple[Any, jax.Array]:
-        action = jnp.clip(action, self.action_low, self.action_high)
-        # Playground steps MJX itself: its deep trees (walker, cheetah) get the fusion barriers
-        with on_model(self._pg, model) as env, level_barriers(), self._physics():
-            nxt = env.step(state, action)
-        return nxt, -nxt.reward
+        return self._step(model, state, action)
+
+    # Playground's reset and step, traced once per argument types in a program (its own MJX
+    # step is not ours, so ``small_linalg``'s kept trace does not serve it)
+    @functools.cached_property
+    def _reset(self) -> Any:
+        def reset(key, model):
+            with on_model(self._pg, model) as env, level_barriers(), self._physics():
+                return env.reset(key)
+        return base.traced_once(reset)
+
+    @functools.cached_property
+    def _step(self) -> Any:
+        def step(model, state, action):
+            action = jnp.clip(action, self.action_low, self.action_high)
+            # Playground steps MJX itself: its deep trees (walker, cheetah) get the barriers
+            with on_model(self._pg, model) as env, level_barriers(), self._physics():
+                nxt = env.step(state, action)
+            return nxt, -nxt.reward
+        return base.traced_once(step)
 
     # ------------------------------------------------------------ C MuJoCo under Playground
     def _c_run(self, model: Any, data: Any, ctrl: jax.Array):

@@ -83,3 +83,31 @@ def test_a_model_error_c_physics_would_not_see_is_refused():
         task.with_model_error(env, friction).make_models(env.nominal_model(), jnp.float32(2.0))
     task.with_model_error(env, _mass_error).make_models(env.nominal_model(),
                                                         {"scale": jnp.float32(2.0)})
+
+
+def test_traced_once_keeps_a_steps_trace_and_its_numbers():
+    """envs.base.traced_once (Playground's step and reset): two call sites of the same types in
+    one vmapped program trace the function once, the program computes what the direct calls
+    compute, to the bit (the jaxpr is inlined), and a call on concrete arrays runs it as is."""
+    import jax
+    import jax.numpy as jnp
+
+    from mpqjax.envs import base
+    calls = []
+
+    def step(m, s, a):
+        calls.append(1)
+        return jnp.sin(s * m) + a * jnp.cos(s), jnp.sum(s ** 2)
+
+    kept = base.traced_once(step)
+    m, s, a = jnp.float32(1.3), jnp.linspace(-1.0, 1.0, 12).reshape(4, 3), jnp.float32(0.2)
+    twice = lambda fn: jax.jit(jax.vmap(lambda x: fn(m, fn(m, x, a)[0], a)))  # noqa: E731
+    got = twice(kept)(s)
+    assert len(calls) == 1
+    want = twice(step)(s)
+    for x, y in zip(got, want):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    calls.clear()
+    eager = kept(m, s[0], a)
+    assert len(calls) == 1 and isinstance(eager[1], jax.Array)
+    np.testing.assert_array_equal(np.asarray(eager[1]), np.asarray(step(m, s[0], a)[1]))
