@@ -330,8 +330,11 @@ def run_mppi(session: Session, baselines):
     biases = jnp.repeat(jnp.asarray([b for _, b in baselines], jnp.float32), S)
     hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
     ones = jnp.ones((), jnp.float32)
-    fn = lambda k, h, starts: jax.vmap(
-        lambda k, h, starts: base.evaluate(k, None, ones, h, starts))(k, h, per_row(starts, k))
+
+    def fn(keys, hps, starts):
+        return jax.vmap(lambda k, h, st: base.evaluate(k, None, ones, h, st))(
+            keys, hps, per_row(starts, keys))
+
     seed_keys = pr.keys[:S]
     eval_keys = jnp.tile(jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys), (M, 1))
     inputs = (pl.put(eval_keys, True), pl.put(hp_b, True), pl.put(pr.starts, False))
@@ -393,8 +396,10 @@ def compile_mpq(session: Session):
     trainer = train.make_train(session.env, pr.cfg)
     init_fn = jax.jit(pl.split(jax.vmap(trainer.init), (True, True)))
     # One program for every block; do_train=False gives the validation at env step 0.
-    block = lambda state, hp, starts, do_train: jax.vmap(trainer.train_block, (0, 0, 0, None))(
-        state, hp, per_row(starts, state.step), do_train)
+    def block(state, hp, starts, do_train):
+        return jax.vmap(trainer.train_block, (0, 0, 0, None))(
+            state, hp, per_row(starts, state.step), do_train)
+
     block_fn = jax.jit(pl.split(block, (True, True, False, False)), donate_argnums=0)
     inputs = {"hp": pl.put(pr.hp, True), "starts": pl.put(pr.starts, False),
               True: pl.put(jnp.bool_(True), False), False: pl.put(jnp.bool_(False), False)}
