@@ -86,3 +86,13 @@ def one_step(estimate: QEstimate) -> jax.Array:
     the states a run visits (its per-horizon-step λ_i also carry the blend's own error)."""
     lam = jax.nn.sigmoid(estimate.log_var_q - estimate.log_var_m)
     return jnp.where(jnp.isnan(lam), 1.0, lam)
+
+
+def is_adaptive(q_fn, model, state, action_dim: int, dtype=jnp.float32) -> bool:
+    """Whether ``q_fn(model, state, action)`` returns a ``QEstimate`` (the adaptive rule) rather
+    than a scalar Q; decided from its output type alone (``jax.eval_shape``: nothing runs).
+    ``q_fn`` None (plain MPPI) is not adaptive."""
+    if q_fn is None:
+        return False
+    out = jax.eval_shape(q_fn, model, state, jnp.zeros((action_dim,), dtype))
+    return isinstance(out, QEstimate)

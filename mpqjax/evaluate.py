@@ -135,9 +135,7 @@ def run_episodes(key: chex.PRNGKey, env: Any, config: mppi.MPPIConfig, params: m
     Every episode starts from a zero warm start. See ``run_controller`` for the shapes.
     """
     s0 = jax.tree.map(lambda x: x[0], starts)
-    adaptive = q_fn is not None and isinstance(
-        jax.eval_shape(q_fn, planner_model, s0, jnp.zeros((config.action_dim,), jnp.float32)),
-        adaptive_lambda.QEstimate)
+    adaptive = adaptive_lambda.is_adaptive(q_fn, planner_model, s0, config.action_dim)
 
     def planner(k, plan_state, s):
         action, plan_state, info = mppi.plan(k, config, params, plan_state, planner_model, s,

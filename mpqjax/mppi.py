@@ -351,9 +351,7 @@ def plan(key: chex.PRNGKey, config: MPPIConfig, params: MPPIParams, mppi_state: 
         state = jax.tree.map(lambda x: jax.lax.pcast(x, (config.particle_axis,), to="varying"),
                              state)
 
-    adaptive = q_fn is not None and isinstance(
-        jax.eval_shape(q_fn, model, state, jnp.zeros((adim,), mppi_state.mean.dtype)),
-        adaptive_lambda.QEstimate)
+    adaptive = adaptive_lambda.is_adaptive(q_fn, model, state, adim, mppi_state.mean.dtype)
 
     def score(actions, s, lam):
         costs, q = rollout(model, s, actions, step_fn, q_fn)

@@ -84,6 +84,22 @@ def test_one_step_lambda_limits():
     assert float(adaptive_lambda.one_step(est(np.inf, np.inf))) == 1.0
 
 
+def test_is_adaptive_reads_the_output_type_without_running_q():
+    """None and a scalar Q are the schedule's; a QEstimate is the rule's; q_fn is only traced."""
+    calls = []
+
+    def scalar(m, s, a):
+        calls.append(type(s))
+        return jnp.sum(s) + jnp.sum(a)
+
+    est = lambda m, s, a: adaptive_lambda.QEstimate(scalar(m, s, a), jnp.zeros(()), jnp.zeros(()))  # noqa: E731
+    s0 = jnp.array([1.5])
+    assert not adaptive_lambda.is_adaptive(None, None, s0, 1)
+    assert not adaptive_lambda.is_adaptive(scalar, None, s0, 2)
+    assert adaptive_lambda.is_adaptive(est, None, s0, 2)
+    assert calls and all(issubclass(t, jax.core.Tracer) for t in calls)
+
+
 def test_plan_with_a_q_estimate():
     """A QEstimate with no error anywhere plans as λ = 1 (MPC with the terminal Q); with an exact
     Q and a wrong model, as λ = 0 (greedy in Q); scores use the estimate's Q."""
