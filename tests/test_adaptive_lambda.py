@@ -211,7 +211,9 @@ def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
     """A tiny adaptive-λ run.py run whose buffer fills (so the rule starts) keeps the error
     network in q_final.msgpack; lambda_map.py rebuilds its planner from it and maps λ over the
     pole's angle and velocity: every λ in (0, 1], the first step's not 1 everywhere; a second
-    call refuses to overwrite the picture."""
+    call refuses to overwrite the picture. --keep-q-history keeps the Q after each validation
+    (sealed; the last one is q_final.msgpack to the byte), and lambda_map.py --steps maps them:
+    λ = 1 before the rule started, the last one the final map exactly."""
     import json
     import os
     import subprocess
@@ -222,7 +224,7 @@ def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
                      "--steps", "40", "--eval-every", "20", "--seeds", "1", "--eval-episodes", "2",
                      "--horizon", "4", "--particles", "8", "--episode-length", "10",
                      "--batch-size", "4", "--buffer-size", "8", "--methods", "mpq",
-                     "--physics", "c", "--no-progress", "--out", out)
+                     "--physics", "c", "--no-progress", "--keep-q-history", "--out", out)
     assert r.returncode == 0, r.stderr[-2000:]
     # curves.csv carries λ at each validation's states; curves.png draws it beside the reward
     import csv
@@ -247,6 +249,25 @@ def test_an_adaptive_run_keeps_what_its_lambda_map_needs(tmp_path):
     again = subprocess.run([sys.executable, tool, out, "--out", png], capture_output=True,
                            text=True, timeout=120, env=commands.env())
     assert again.returncode == 2 and "exists" in again.stderr
+    kept = sorted(os.listdir(os.path.join(out, "q_history")))
+    assert kept == ["0.msgpack", "20.msgpack", "40.msgpack"]
+    assert open(os.path.join(out, "q_history", "40.msgpack"), "rb").read() == \
+        open(os.path.join(out, "q_final.msgpack"), "rb").read()
+    assert "q_history/20.msgpack" in open(os.path.join(out, "SHA256SUMS")).read()
+    maps_png = str(tmp_path / "maps.png")
+    h = subprocess.run([sys.executable, tool, out, "--out", maps_png, "--size", "5", "--steps",
+                        "all"], capture_output=True, text=True, timeout=600, env=commands.env())
+    assert h.returncode == 0, h.stderr[-2000:]
+    maps = json.load(open(str(tmp_path / "maps.json")))["maps"]
+    assert [m["step"] for m in maps] == [0, 20, 40] and [m["ready"] for m in maps] == \
+        [False, True, True]
+    assert np.all(np.array(maps[0]["lambda_0"]) == 1.0)
+    np.testing.assert_allclose(maps[2]["lambda_0"], first, rtol=1e-6)
+    np.testing.assert_allclose(maps[2]["lambda_mean"], mean, rtol=1e-6)
+    missing = subprocess.run([sys.executable, tool, out, "--out", str(tmp_path / "x.png"),
+                              "--steps", "30"], capture_output=True, text=True, timeout=120,
+                             env=commands.env())
+    assert missing.returncode == 2 and "kept: 0, 20, 40" in missing.stderr
 
 
 def test_a_figure_with_the_adaptive_rule_draws_lambda_over_training(tmp_path):

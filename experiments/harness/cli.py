@@ -140,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_arguments(p)
     p.add_argument("--tensorboard", action="store_true",
                    help="also write TensorBoard event files to OUT/tensorboard")
+    p.add_argument("--keep-q-history", action="store_true",
+                   help="also keep MPQ(λ)'s learned Q after every validation (with the adaptive "
+                        "λ its error network too), in OUT/q_history/STEP.msgpack, each the "
+                        "format and about the size of q_final.msgpack: for lambda_map.py "
+                        "--steps, the λ map at several points of training")
     return p
 
 

@@ -73,6 +73,7 @@ class RunConfig:
     devices: Optional[int] = None
     no_progress: bool = False
     tensorboard: bool = False
+    keep_q_history: bool = False
     coordinator: Optional[str] = None
     num_processes: Optional[int] = None
     process_id: Optional[int] = None

@@ -164,6 +164,7 @@ def csv_text(rows, fields=CSV_FIELDS):
 
 
 Q_FILE = "q_final.msgpack"
+Q_HISTORY = "q_history"  # --keep-q-history: the learned Q after each validation
 
 
 def write_results(out, results, rows, plot_fn=None, fields=CSV_FIELDS, plot_name="curves.png"):
@@ -178,7 +179,19 @@ def write_results(out, results, rows, plot_fn=None, fields=CSV_FIELDS, plot_name
         names.append(plot_name)
     if os.path.exists(os.path.join(out, Q_FILE)):
         names.append(Q_FILE)
+    names += q_history(out)
     store.seal(out, names)
+
+
+def q_history(out: str) -> list[str]:
+    """The Q snapshots a ``--keep-q-history`` run kept, as paths relative to ``out``
+    (``Q_HISTORY/STEP.msgpack``), by env step; [] for a run without them."""
+    folder = os.path.join(out, Q_HISTORY)
+    if not os.path.isdir(folder):
+        return []
+    steps = sorted(int(n[:-len(".msgpack")]) for n in os.listdir(folder)
+                   if n.endswith(".msgpack") and n[:-len(".msgpack")].isdigit())
+    return [f"{Q_HISTORY}/{s}.msgpack" for s in steps]
 
 
 def seed_curves(rows, method, key="reward"):

@@ -475,6 +475,8 @@ def _mpq_blocks(session, block_c, inputs, state, bar, t0):
         rec["block_s"] = time.perf_counter() - t0  # its pace, for figures.py status
         prog["timing"]["mpq_run_s"] = prog["timing"].get("mpq_run_s", 0.0) + rec["block_s"]
         t0 = time.perf_counter()
+        if args.keep_q_history:  # before the checkpoint: a resume rewrites it, to the same bytes
+            save_q_file(s, state, n_traj, os.path.join(report.Q_HISTORY, f"{step}.msgpack"))
         save_progress(s, state)
     return state
 
@@ -699,10 +701,11 @@ def finish(session: Session, plot: bool = True):
     return results, rows
 
 
-def save_q_file(session: Session, state, n_traj: int) -> None:
-    """The finished MPQ(λ) trajectories' Qhat, to ``report.Q_FILE`` in the run folder
-    (``checkpoint.save_q``: rows in the order grid point, then seed). Written when MPQ(λ)
-    ends, not with the results: the checkpoints after it (PPO's) no longer hold its state."""
+def save_q_file(session: Session, state, n_traj: int, name: str = report.Q_FILE) -> None:
+    """The MPQ(λ) trajectories' Qhat in ``state``, to ``name`` in the run folder
+    (``checkpoint.save_q``: rows in the order grid point, then seed). The final one is written
+    when MPQ(λ) ends, not with the results: the checkpoints after it (PPO's) no longer hold its
+    state; ``--keep-q-history`` writes one after every validation too."""
     cfg = session.program.cfg
     # what the planner plans with, as the trainer defines it (with the adaptive λ: Q's
     # parameters, the error network's and whether the rule has started)
@@ -713,7 +716,9 @@ def save_q_file(session: Session, state, n_traj: int) -> None:
     if cluster.is_main():
         rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
                 for seed in session.program.seeds]
-        checkpoint.save_q(os.path.join(session.out, report.Q_FILE), params, cfg.q_hidden, rows,
+        path = os.path.join(session.out, name)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        checkpoint.save_q(path, params, cfg.q_hidden, rows,
                           obs_stats, ensemble=cfg.ensemble,
                           error_params=None if err is None else err[0],
                           ready=None if err is None else err[1])

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from brax.training.acme import running_statistics
 
-from harness import cli
+from harness import cli, report
 from harness.errors import UsageError
 from mpqjax.mjx_patch import import_mjx
 
@@ -33,6 +33,9 @@ class SavedRun:
     lambda_final: float   # λ at the end of training (the grid point's)
     q_fn: Callable        # (model, s, a) -> Qhat (or a QEstimate: adaptive λ), as the planner called it
     ready: bool = True    # adaptive λ: whether the rule had started (else λ = 1 everywhere)
+    params: Any = None    # (Q's parameters, Q's input statistics or None): q_fn == q_of(params)
+    q_of: Callable = None  # params -> q_fn; so a program can take the parameters as an
+    #                        argument and compile once for several snapshots of one run
 
     def mppi(self, lambda_: float) -> tuple[mppi.MPPIConfig, mppi.MPPIParams]:
         """The run's MPPI configuration and parameters at ``lambda_``."""
@@ -48,17 +51,26 @@ class SavedRun:
         return config, params
 
 
-def load(folder: str, row: int = 0) -> SavedRun:
+def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
     """Trajectory ``row`` of the finished run in ``folder``; UsageError if it keeps no Q.
 
     The planner's Q is rebuilt by the trainer itself (``train.Trainer.q_fn`` of the run's own
     settings): a single network, an ensemble's mean, or with the adaptive λ the estimate whose
-    errors set λ per horizon step, from the parameters ``q_final.msgpack`` keeps."""
-    paths = [os.path.join(folder, n) for n in ("results.json", "q_final.msgpack")]
-    for path in paths:
+    errors set λ per horizon step, from the parameters ``q_final.msgpack`` keeps, or with
+    ``step`` the snapshot after that env step's validation (a ``--keep-q-history`` run's
+    ``q_history/STEP.msgpack``)."""
+    paths = [os.path.join(folder, n) for n in ("results.json", report.Q_FILE)]
+    for path in paths[:1] + ([paths[1]] if step is None else []):
         if not os.path.isfile(path):
             raise UsageError(f"{path}: no such file (a finished run folder, made since runs keep "
                              "their learned Q in q_final.msgpack)")
+    if step is not None:
+        kept = history_steps(folder)
+        if step not in kept:
+            raise UsageError(f"{folder}: no Q kept at env step {step} ("
+                             + (f"kept: {', '.join(map(str, kept))}" if kept else
+                                "the run kept none: run it with --keep-q-history") + ")")
+        paths[1] = os.path.join(folder, report.Q_HISTORY, f"{step}.msgpack")
     config = json.load(open(paths[0]))["config"]
     saved = checkpoint.load_q(paths[1])
     adaptive = config.get("lambda_rule", "schedule") == "adaptive"
@@ -85,11 +97,18 @@ def load(folder: str, row: int = 0) -> SavedRun:
         mean, std = jnp.asarray(saved["obs_mean"][row]), jnp.asarray(saved["obs_std"][row])
         obs_stats = running_statistics.RunningStatisticsState(
             mean=mean, std=std, count=jnp.zeros(()), summed_variance=jnp.zeros_like(mean))
-    q_fn = trainer.q_fn(params, obs_stats)
+    q_of = lambda p: trainer.q_fn(*p)  # noqa: E731
+    planner = (params, obs_stats)
 
     grid = config["grid"]
     point = grid[min(row // max(config["seeds"], 1), len(grid) - 1)]
     true_model, biased = env.make_models(env.nominal_model(), jnp.float32(point["bias"]))
     starts = evaluate.validation_starts(env, config["eval_episodes"], config["validation_seed"])
     ready = bool(saved["ready"][row]) if adaptive else True
-    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_fn, ready)
+    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_of(planner),
+                    ready, planner, q_of)
+
+
+def history_steps(folder: str) -> list[int]:
+    """The env steps at which a ``--keep-q-history`` run kept its Q (ascending; [] if none)."""
+    return [int(os.path.basename(n)[:-len(".msgpack")]) for n in report.q_history(folder)]
