@@ -126,6 +126,8 @@ def _main(argv) -> int:
         if not steps:
             raise cli.UsageError(f"{args.run}: the run kept no Q during training: run it with "
                                  "--keep-q-history")
+    elif steps:
+        saved.check_history(args.run, steps)  # all of them, before the first map is computed
     run = saved.load(args.run, args.row, steps[0] if steps else None)
     if run.config.get("lambda_rule") != "adaptive":
         raise cli.UsageError(f"{args.run}: not an adaptive-λ run (--lambda-rule "

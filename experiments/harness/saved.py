@@ -65,11 +65,7 @@ def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
             raise UsageError(f"{path}: no such file (a finished run folder, made since runs keep "
                              "their learned Q in q_final.msgpack)")
     if step is not None:
-        kept = history_steps(folder)
-        if step not in kept:
-            raise UsageError(f"{folder}: no Q kept at env step {step} ("
-                             + (f"kept: {', '.join(map(str, kept))}" if kept else
-                                "the run kept none: run it with --keep-q-history") + ")")
+        check_history(folder, [step])
         paths[1] = os.path.join(folder, report.Q_HISTORY, f"{step}.msgpack")
     config = json.load(open(paths[0]))["config"]
     saved = checkpoint.load_q(paths[1])
@@ -107,6 +103,16 @@ def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
     ready = bool(saved["ready"][row]) if adaptive else True
     return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_of(planner),
                     ready, planner, q_of)
+
+
+def check_history(folder: str, steps) -> None:
+    """UsageError naming the first of ``steps`` (env steps) the run kept no Q snapshot at."""
+    kept = history_steps(folder)
+    gone = [s for s in steps if s not in kept]
+    if gone:
+        raise UsageError(f"{folder}: no Q kept at env step {gone[0]} (" + (
+            f"kept: {', '.join(map(str, kept))}" if kept else
+            "the run kept none: run it with --keep-q-history") + ")")
 
 
 def history_steps(folder: str) -> list[int]:
