@@ -157,6 +157,7 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
               for i in (0, 1)]
     assert np.all(np.isfinite(values)) and values[0] != values[1]
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
+    assert not (out / ".lock").exists()  # sealed: the folder's lock is let go and removed
     assert "MPQ(λ)" in r.stdout and "final reward" in r.stdout
     # experiments/weights.py reads the kept Q back and splits the particles' scores
     w = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "weights.py"), str(out),

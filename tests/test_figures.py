@@ -42,6 +42,12 @@ def uninterrupted(tmp_path_factory):
     return out
 
 
+def _locks(out):
+    """The lock files left anywhere under ``out``."""
+    return [os.path.join(root, n) for root, _, files in os.walk(out) for n in files
+            if n == ".lock"]
+
+
 def _numbers(out):
     res = json.load(open(os.path.join(out, "results.json")))
     csv = [l.split(",")[:9] for l in open(os.path.join(out, "curves.csv"))]
@@ -59,6 +65,7 @@ def test_tiny_figure_writes_its_files(uninterrupted):
     assert {r["horizon"] for r in mpq} == {8, 64}
     assert "not the paper's protocol" in res["protocol"]
     assert os.path.getsize(os.path.join(out, "figure.png")) > 20_000
+    assert not _locks(out)  # a finished figure (and each program of it) is nobody's
     header = open(os.path.join(out, "curves.csv")).readline()
     assert header.startswith("program,method,seed,env_step,reward")
 
@@ -173,6 +180,7 @@ def test_figure_in_parts_merges_to_the_whole_figure(uninterrupted, tmp_path):
     for f in ("figure.png", "results.json", "curves.csv", "SHA256SUMS", "figure.json",
               "h8/results.json", "h64/curves.csv", "h64/SHA256SUMS"):
         assert os.path.exists(os.path.join(whole, f)), f
+    assert not _locks(whole)
     # a program keeps its learned Q where its MPQ(λ) curves come from one part (H = 8, from b)
     q = lambda *p: open(os.path.join(*p, "q_final.msgpack"), "rb").read()
     assert q(whole, "h8") == q(b, "h8") and "q_final.msgpack" in open(

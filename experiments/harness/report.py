@@ -181,6 +181,7 @@ def write_results(out, results, rows, plot_fn=None, fields=CSV_FIELDS, plot_name
         names.append(Q_FILE)
     names += q_history(out)
     store.seal(out, names)
+    store.release(out)
 
 
 def q_history(out: str) -> list[str]:

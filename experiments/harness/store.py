@@ -107,6 +107,22 @@ def _claim_here(path: str, flag: str) -> Optional[str]:
     return None
 
 
+def release(path: str) -> None:
+    """Lets go of ``path``'s lock (``claim``, ``prepare_out``) and removes the lock file, once its
+    results are sealed: a finished folder is nobody's, and a copy of it carries no stale lock.
+    A folder this process does not hold is left as it is."""
+    real = os.path.realpath(path)
+    held = _held.pop(real, None)
+    if held is None:
+        return
+    try:
+        if os.fstat(held.fileno()).st_ino == os.stat(os.path.join(real, LOCK)).st_ino:
+            os.remove(os.path.join(real, LOCK))
+    except OSError:
+        pass
+    held.close()
+
+
 def remove_if_unused(path: str) -> None:
     """After a start that failed: removes ``path`` if nothing worth keeping was written."""
     if not os.path.isdir(path):
