@@ -72,8 +72,8 @@ def draw(path, angles, velocities, maps, title):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(len(maps), 2, figsize=(11, 0.5 + 3.9 * len(maps)), dpi=120,
-                             squeeze=False)
+    height = 0.6 + 3.9 * len(maps)
+    fig, axes = plt.subplots(len(maps), 2, figsize=(11, height), dpi=120, squeeze=False)
     extent = (angles[0], angles[-1], velocities[0], velocities[-1])
     for (label, first, mean), row in zip(maps, axes):
         for ax, values, name in ((row[0], first, "λ_0 (first step)"),
@@ -85,7 +85,7 @@ def draw(path, angles, velocities, maps, title):
             ax.set_title(f"{label}: {name}" if label else name, fontsize=10)
             fig.colorbar(im, ax=ax, label="λ: 1 = the model's estimate, 0 = the learned Q's")
     fig.suptitle(title, fontsize=9.5)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / height))  # the title above the first row's
     fig.savefig(path)
     plt.close(fig)
 
