@@ -184,15 +184,18 @@ def write_results(out, results, rows, plot_fn=None, fields=CSV_FIELDS, plot_name
     store.release(out)
 
 
-def q_history(out: str) -> list[str]:
-    """The Q snapshots a ``--keep-q-history`` run kept, as paths relative to ``out``
-    (``Q_HISTORY/STEP.msgpack``), by env step; [] for a run without them."""
+def q_history_steps(out: str) -> list[int]:
+    """The env steps at which a ``--keep-q-history`` run kept its Q (ascending; [] if none)."""
     folder = os.path.join(out, Q_HISTORY)
     if not os.path.isdir(folder):
         return []
-    steps = sorted(int(n[:-len(".msgpack")]) for n in os.listdir(folder)
-                   if n.endswith(".msgpack") and n[:-len(".msgpack")].isdigit())
-    return [f"{Q_HISTORY}/{s}.msgpack" for s in steps]
+    return sorted(int(n[:-len(".msgpack")]) for n in os.listdir(folder)
+                  if n.endswith(".msgpack") and n[:-len(".msgpack")].isdigit())
+
+
+def q_history(out: str) -> list[str]:
+    """Those snapshots as paths relative to ``out`` (``Q_HISTORY/STEP.msgpack``), by env step."""
+    return [f"{Q_HISTORY}/{s}.msgpack" for s in q_history_steps(out)]
 
 
 def seed_curves(rows, method, key="reward"):

@@ -31,11 +31,15 @@ class SavedRun:
     biased_model: Any
     starts: Any           # the run's validation starts, leaves [E, ...]
     lambda_final: float   # λ at the end of training (the grid point's)
-    q_fn: Callable        # (model, s, a) -> Qhat (or a QEstimate: adaptive λ), as the planner called it
+    params: Any           # (Q's parameters, Q's input statistics or None)
+    q_of: Callable        # params -> q_fn; so a program can take the parameters as an
+    #                       argument and compile once for several snapshots of one run
     ready: bool = True    # adaptive λ: whether the rule had started (else λ = 1 everywhere)
-    params: Any = None    # (Q's parameters, Q's input statistics or None): q_fn == q_of(params)
-    q_of: Callable = None  # params -> q_fn; so a program can take the parameters as an
-    #                        argument and compile once for several snapshots of one run
+
+    @property
+    def q_fn(self) -> Callable:
+        """(model, s, a) -> Qhat (or a QEstimate: adaptive λ), as the planner called it."""
+        return self.q_of(self.params)
 
     def mppi(self, lambda_: float) -> tuple[mppi.MPPIConfig, mppi.MPPIParams]:
         """The run's MPPI configuration and parameters at ``lambda_``."""
@@ -101,8 +105,8 @@ def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
     true_model, biased = env.make_models(env.nominal_model(), jnp.float32(point["bias"]))
     starts = evaluate.validation_starts(env, config["eval_episodes"], config["validation_seed"])
     ready = bool(saved["ready"][row]) if adaptive else True
-    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], q_of(planner),
-                    ready, planner, q_of)
+    return SavedRun(config, env, true_model, biased, starts, point["lambda_final"], planner,
+                    q_of, ready)
 
 
 def check_history(folder: str, steps) -> None:
@@ -115,6 +119,4 @@ def check_history(folder: str, steps) -> None:
             "the run kept none: run it with --keep-q-history") + ")")
 
 
-def history_steps(folder: str) -> list[int]:
-    """The env steps at which a ``--keep-q-history`` run kept its Q (ascending; [] if none)."""
-    return [int(os.path.basename(n)[:-len(".msgpack")]) for n in report.q_history(folder)]
+history_steps = report.q_history_steps
