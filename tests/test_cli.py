@@ -147,6 +147,19 @@ def test_tiny_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert "success_final_mean" not in mpq  # cartpole defines no success
     # mpq and ppo: 2 seeds x 3 validations each; the two MPPI baselines: 2 seeds x 1
     assert len(rows) == 1 + 2 * 3 + 2 * 3 + 2 * 2
+    # the training diagnostics: MPQ(λ)'s rows only; zero at step 0 (no block trained), finite after
+    table = list(csv.DictReader(io.StringIO((out / "curves.csv").read_text())))
+    for row in table:
+        if row["method"] != "mpq":
+            assert row["train_value"] == row["target_abs_max"] == ""
+        elif row["env_step"] == "0":
+            assert float(row["train_value"]) == float(row["target_abs_max"]) == 0.0
+        else:
+            assert np.isfinite(float(row["train_value"])) and float(row["train_value"]) != 0.0
+            # (no Q update before the buffer holds a batch, then a target of |y| > 0)
+            assert 0.0 <= float(row["target_abs_max"]) < 1e6
+    last = [float(r["target_abs_max"]) for r in table if r["method"] == "mpq" and r["env_step"] == "8"]
+    assert len(last) == 2 and min(last) > 0.0
     assert (out / "curves.png").stat().st_size > 10_000
     from mpqjax import checkpoint, q_network
     q = checkpoint.load_q(str(out / "q_final.msgpack"))  # MPQ(λ)'s learned Q, one row per seed

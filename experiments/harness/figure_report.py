@@ -11,11 +11,11 @@ import json
 import os
 
 from harness import published, report, store
-from harness.progress import VAL_LAMBDA
+from harness.progress import TRAIN_DIAGNOSTICS, VAL_LAMBDA
 
 FIELDS = ["program"] + report.CSV_FIELDS  # a figure's curves.csv: its programs' rows, named
 NUMERIC = ("env_step", "reward", "success_rate", "lambda", "q_loss", "ess", "val_ess",
-           "train_cost", *VAL_LAMBDA)
+           "train_cost", *VAL_LAMBDA, *TRAIN_DIAGNOSTICS)
 
 
 def load_run(folder):
@@ -282,11 +282,13 @@ def _draw_hk(panel, results, plan, finished, plt):
 def print_summary(results, out, wall):
     print()
     print(f"{results['paper']} {results['figure']}: {results['protocol']}")
-    print(f"{'program':<10}{'curve':<34}{'final reward':>20}{'best reward':>20}{'to 10%':>12}")
+    width = max([10] + [len(r["program"]) + 1 for r in results["summary"]])
+    print(f"{'program':<{width}}{'curve':<34}{'final reward':>20}{'best reward':>20}  to 10%")
     for r in results["summary"]:
-        print(f"{r['program']:<10}{r['label'][:33]:<34}{report.fmt(r['final_mean'], r['final_se']):>20}"
+        print(f"{r['program']:<{width}}{r['label'][:33]:<34}"
+              f"{report.fmt(r['final_mean'], r['final_se']):>20}"
               f"{report.fmt(r['best_mean'], r['best_se']):>20}"
-              f"{str(r.get('steps_to_10pct_of_mppi_true', '')):>12}")
+              f"  {r.get('steps_to_10pct_of_mppi_true', '')}")
     t = results["timing"]
     print(f"compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s (all sessions); this session "
           f"{wall:.1f} s")

@@ -19,6 +19,8 @@ from harness.config import SCHEMA, RunConfig
 # percentiles over every step of its episodes (the adaptive rule's one-step λ, or the frozen λ_t
 # of the schedule four times); validations recorded before they were logged have none
 VAL_LAMBDA = ("val_lambda", "val_lambda_p10", "val_lambda_p50", "val_lambda_p90")
+# a training block's planner value V(s_t) (mean) and largest |Q target| (max)
+TRAIN_DIAGNOSTICS = ("train_value", "target_abs_max")
 LABELS = {"mpq": "MPQ(λ)", "mppi-true": "MPPI (true model)", "mppi-biased": "MPPI (biased model)",
           "ppo": "PPO (true world)"}
 
@@ -119,7 +121,7 @@ def mpq_rows(prog):
                        "reward": h["reward"][i], "lambda": h["lambda"][i],
                        "q_loss": h["q_loss"][i], "ess": h["ess"][i],
                        "train_cost": h["train_cost"][i]}
-                for k in ("val_ess",) + VAL_LAMBDA:  # absent from older records
+                for k in ("val_ess", *TRAIN_DIAGNOSTICS) + VAL_LAMBDA:  # absent from older records
                     if k in h:
                         row[k] = h[k][i]
                 if prog.get("has_success"):

@@ -14,13 +14,14 @@ import os
 import platform
 
 from harness import store
-from harness.progress import VAL_LAMBDA
+from harness.progress import TRAIN_DIAGNOSTICS, VAL_LAMBDA
 
 # ess: the planner's effective sample size 1 / sum w^2 over a block's training steps (mean);
 # val_ess: the same over a validation's planning steps (every method, baselines included)
-# val_lambda*: λ at a validation's states (progress.VAL_LAMBDA)
+# val_lambda*: λ at a validation's states (progress.VAL_LAMBDA); train_value, target_abs_max:
+# the block's mean planner value and largest |Q target| (progress.TRAIN_DIAGNOSTICS)
 CSV_FIELDS = ["method", "seed", "env_step", "reward", "success_rate", "lambda", "q_loss", "ess",
-              "val_ess", "train_cost", "flags", *VAL_LAMBDA]
+              "val_ess", "train_cost", "flags", *VAL_LAMBDA, *TRAIN_DIAGNOSTICS]
 
 
 def mean_se(values):

@@ -382,6 +382,10 @@ def _block_record(metrics):
             "lambda": traj_mean(metrics.eval_lambda), "q_loss": traj_mean(metrics.train.loss),
             "ess": traj_mean(metrics.train.ess), "val_ess": traj_mean(metrics.eval_ess),
             "train_cost": traj_mean(metrics.train.cost),
+            # the planner's V(s_t) (mean over the block) and the largest |y| it trained on: how
+            # a diverging Q shows before the divergence check stops it
+            "train_value": traj_mean(metrics.train.value),
+            "target_abs_max": traj_mean(metrics.train_max.target_abs),
             **{k: traj_mean(np.asarray(metrics.eval_lambda_states)[..., i])
                for i, k in enumerate(VAL_LAMBDA)},
             "invalid_particles": traj_mean(metrics.train.invalid),
