@@ -222,6 +222,8 @@ def render(kind: str, source: str, options: str) -> str:
         return weights_markdown(os.path.join(ROOT, source))
     if kind == "ranking":
         return ranking_markdown(os.path.join(ROOT, source))
+    if kind == "diagnosis":
+        return diagnosis_markdown(os.path.join(ROOT, source))
     if kind == "bench":
         return bench_markdown(source)
     results, rows = figure_report.load_run(os.path.join(ROOT, source))
@@ -238,7 +240,7 @@ def render(kind: str, source: str, options: str) -> str:
     if kind == "run":
         return run_markdown(results)
     raise ValueError(f"unknown render kind {kind!r} (table, hk, suite, run, weights, ranking, "
-                     "bench)")
+                     "bench, diagnosis)")
 
 
 def weights_markdown(folder: str) -> str:
@@ -252,6 +254,41 @@ def weights_markdown(folder: str) -> str:
         lines.append(f"| {os.path.splitext(os.path.basename(path))[0]} | {w['temperature']:g} | "
                      f"{w['model_std']:.2f} | {w['q_std']:.2f} | {w['ess']:.2f} | "
                      f"{w['ess_model']:.2f} | {w['ess_q']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def diagnosis_markdown(folder: str) -> str:
+    """A folder of short run.py runs, one per line of its ``run.sh`` list (``NAME FLAGS``): per
+    run, its validation reward and, per training block, the planner's mean value and the largest
+    |Q target| (curves.csv's ``train_value``, ``target_abs_max``); a run stopped by the
+    divergence check has ``NAME.md`` instead of a folder."""
+    import csv
+    script = open(os.path.join(folder, "run.sh")).read()
+    listed = script.split("<<'LIST'\n", 1)[1].split("\nLIST", 1)[0].splitlines()
+    runs = [(line.split(" ", 1) + [""])[:2] for line in listed if line.strip()]
+    tables = {}
+    for name, _ in runs:
+        path = os.path.join(folder, name, "curves.csv")
+        if os.path.exists(path):
+            tables[name] = [r for r in csv.DictReader(open(path)) if r["method"] == "mpq"]
+    steps = sorted({int(float(r["env_step"])) for t in tables.values() for r in t} - {0})
+    k = lambda n: f"{n / 1000:g}k"
+    lines = ["| run | flags beyond the suite's | reward at 0 | reward at " + k(steps[-1]) + " | "
+             + " | ".join(f"V at {k(n)}" for n in steps) + " | largest \\|Q target\\| |",
+             "|" + " --- |" * (5 + len(steps))]
+    for name, flags in runs:
+        flags = f"`{flags.strip()}`" if flags.strip() else "(none)"
+        if name not in tables:
+            stopped = open(os.path.join(folder, name + ".md")).read()
+            step = re.search(r"stopped at env step (\d+)", stopped).group(1)
+            lines.append(f"| {name} | {flags} | stopped by the divergence check at {step} steps"
+                         + " |" * (3 + len(steps)))
+            continue
+        at = {int(float(r["env_step"])): r for r in tables[name]}
+        lines.append(f"| {name} | {flags} | {float(at[0]['reward']):.1f} | "
+                     f"{float(at[steps[-1]]['reward']):.1f} | "
+                     + " | ".join(f"{float(at[n]['train_value']):.1f}" for n in steps)
+                     + f" | {max(float(r['target_abs_max']) for r in tables[name]):.1f} |")
     return "\n".join(lines) + "\n"
 
 
