@@ -141,6 +141,20 @@ PANELS["adaptive-lambda"] = Panel(
              (ADAPTIVE,), methods=("mpq",))))
 
 
+# The same rule on MuJoCo Playground's CartpoleSwingup at the dmc suite's setting (H = 8, K = 60,
+# b = -0.5: masses and inertia x 0.5, 100k steps, each env's 1000-step episodes, validated every
+# 20k on 10 fixed starts): the paper's decay (λF 0.75, the suite's run), the hand-picked decays
+# the issue names (λF 0.5 and 0.95) and Fig. 2a's best fixed λ (0.5), against the untuned rule.
+PG_ADAPTIVE = dict(env="playground:CartpoleSwingup", horizon=8, eval_every=20_000)
+PANELS["adaptive-lambda-playground"] = Panel(
+    "adaptive-lambda-playground", "beyond the paper (sec. 6)", "O2",
+    "the same untuned state-adaptive λ is at or above the best hand-picked decay on Playground's "
+    "CartpoleSwingup at H = 8, and faster early than a fixed λ",
+    "playground",
+    (Program("h8", PG_ADAPTIVE, (decay(0.75), decay(0.5), decay(0.95), fixed(0.5))),
+     Program("h8-adaptive", dict(PG_ADAPTIVE, lambda_rule="adaptive"), (ADAPTIVE,),
+             methods=("mpq",))))
+
 # Fig. 3c-d's screening (peg-fidelity): the earlier task, the authors', and each of the earlier
 # choices alone, at 24k steps (figures.py peg-screen --scale 0.32) with λ on the paper's 75k
 # schedule cut there: 1 / (1 + (1 / 0.85 - 1) sqrt(24 / 75)) = 0.9092. Every program counts
