@@ -63,6 +63,7 @@ def _cartpole(name, horizon, grid, **extra):
 
 
 DECAY_FINALS = (0.5, 0.65, 0.75, 0.85, 0.95)
+BIASES = (-0.9, -0.7, -0.5, -0.3, 0.5, 1.0)  # Fig. 2c's
 
 PANELS = {p.name: p for p in [
     Panel("fixed-lambda", "Fig. 2a", "O1",
@@ -80,8 +81,7 @@ PANELS = {p.name: p for p in [
           "with λ 1.0 → 0.75 at H = 64, MPQ(λ) beats true-model MPPI for a wide range of mass "
           "biases b, converging faster for smaller |b|; for very wrong models it fails or diverges",
           "cartpole",
-          (_cartpole("h64", 64, [decay(0.75, bias=b, label=f"b={b:g}")
-                                 for b in (-0.9, -0.7, -0.5, -0.3, 0.5, 1.0)]),),
+          (_cartpole("h64", 64, [decay(0.75, bias=b, label=f"b={b:g}") for b in BIASES]),),
           ppo=True),
     Panel("decay-h64", "Fig. 2d", "O2",
           "at H = 64, MPQ(λ) is robust to a wide range of decay rates (λF), reaching true-model "
@@ -140,6 +140,18 @@ PANELS["adaptive-lambda"] = Panel(
      Program("h32-adaptive", dict(env="cartpole", horizon=32, lambda_rule="adaptive"),
              (ADAPTIVE,), methods=("mpq",))))
 
+
+# ... and across Fig. 2c's biases at H = 64, against the paper's decay there (λF 0.75, also the
+# best λF of Fig. 2d at H = 64): the adaptive grid points differ only in b.
+PANELS["adaptive-lambda-bias"] = Panel(
+    "adaptive-lambda-bias", "beyond the paper (sec. 6)", "O4",
+    "the same untuned state-adaptive λ is at or above the paper's decay (λ 1.0 → 0.75, the best "
+    "λF at H = 64) at every bias b of Fig. 2c",
+    "cartpole",
+    (_cartpole("h64", 64, [decay(0.75, bias=b, label=f"b={b:g}") for b in BIASES]),
+     Program("h64-adaptive", dict(env="cartpole", horizon=64, lambda_rule="adaptive"),
+             tuple(GridPoint(f"adaptive b={b:g}", 1.0, 1.0, b) for b in BIASES),
+             methods=("mpq",))))
 
 # The same rule on MuJoCo Playground's CartpoleSwingup at the dmc suite's setting (H = 8, K = 60,
 # b = -0.5: masses and inertia x 0.5, 100k steps, each env's 1000-step episodes, validated every
