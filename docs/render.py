@@ -260,35 +260,40 @@ def weights_markdown(folder: str) -> str:
 def diagnosis_markdown(folder: str) -> str:
     """A folder of short run.py runs, one per line of its ``run.sh`` list (``NAME FLAGS``): per
     run, its validation reward and, per training block, the planner's mean value and the largest
-    |Q target| (curves.csv's ``train_value``, ``target_abs_max``); a run stopped by the
-    divergence check has ``NAME.md`` instead of a folder."""
+    |Q target| (curves.csv's ``train_value``, ``target_abs_max``), beside the lowest discounted
+    return of rewards in [0, 1] (costs in [-1, 0]); a run stopped by the divergence check has
+    ``NAME.md`` instead of a folder."""
     import csv
+    import json
     script = open(os.path.join(folder, "run.sh")).read()
     listed = script.split("<<'LIST'\n", 1)[1].split("\nLIST", 1)[0].splitlines()
     runs = [(line.split(" ", 1) + [""])[:2] for line in listed if line.strip()]
-    tables = {}
+    tables, discount = {}, {}
     for name, _ in runs:
         path = os.path.join(folder, name, "curves.csv")
         if os.path.exists(path):
             tables[name] = [r for r in csv.DictReader(open(path)) if r["method"] == "mpq"]
+            config = json.load(open(os.path.join(folder, name, "results.json")))["config"]
+            discount[name] = config["discount"]
     steps = sorted({int(float(r["env_step"])) for t in tables.values() for r in t} - {0})
     k = lambda n: f"{n / 1000:g}k"
     lines = ["| run | flags beyond the suite's | reward at 0 | reward at " + k(steps[-1]) + " | "
-             + " | ".join(f"V at {k(n)}" for n in steps) + " | largest \\|Q target\\| |",
-             "|" + " --- |" * (5 + len(steps))]
+             + " | ".join(f"V at {k(n)}" for n in steps) + " | largest \\|Q target\\| | "
+             "lowest possible return, -1 / (1 - γ) |", "|" + " --- |" * (6 + len(steps))]
     for name, flags in runs:
         flags = f"`{flags.strip()}`" if flags.strip() else "(none)"
         if name not in tables:
             stopped = open(os.path.join(folder, name + ".md")).read()
             step = re.search(r"stopped at env step (\d+)", stopped).group(1)
             lines.append(f"| {name} | {flags} | stopped by the divergence check at {step} steps"
-                         + " |" * (3 + len(steps)))
+                         + " |" * (4 + len(steps)))
             continue
         at = {int(float(r["env_step"])): r for r in tables[name]}
         lines.append(f"| {name} | {flags} | {float(at[0]['reward']):.1f} | "
                      f"{float(at[steps[-1]]['reward']):.1f} | "
                      + " | ".join(f"{float(at[n]['train_value']):.1f}" for n in steps)
-                     + f" | {max(float(r['target_abs_max']) for r in tables[name]):.1f} |")
+                     + f" | {max(float(r['target_abs_max']) for r in tables[name]):.1f} | "
+                     f"{-1.0 / (1.0 - discount[name]):.0f} |")
     return "\n".join(lines) + "\n"
 
 
