@@ -148,7 +148,7 @@ PANELS["adaptive-lambda-bias"] = Panel(
     "the same untuned state-adaptive λ is at or above the paper's decay (λ 1.0 → 0.75, the best "
     "λF at H = 64) at every bias b of Fig. 2c",
     "cartpole",
-    (_cartpole("h64", 64, [decay(0.75, bias=b, label=f"b={b:g}") for b in BIASES]),
+    (PANELS["bias"].programs[0],  # Fig. 2c's own program
      Program("h64-adaptive", dict(env="cartpole", horizon=64, lambda_rule="adaptive"),
              tuple(GridPoint(f"adaptive b={b:g}", 1.0, 1.0, b) for b in BIASES),
              methods=("mpq",))))
