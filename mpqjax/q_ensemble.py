@@ -10,7 +10,11 @@ online bootstrap): head e minimises
 
 and the ensemble's loss is the mean of the L_e. The heads' mean is the planner's Q, their spread
 (``spread``) an estimate of how far Q can be trusted at (s, a) (POLO's and STEVE's use of an
-ensemble).
+ensemble). ``pessimistic`` is the other choice: the largest of the E costs-to-go, the clipped
+double Q of TD3 (Fujimoto et al. 2018; E = 2 is theirs exactly) over all heads. The planner's
+value is a soft-min over particles of scores that end in Q, so it picks whichever particle Q
+is most wrong about in its favour, and every stored target (eq. 12) feeds that back into Q
+through γ^H; the largest head counters the pick with the heads' disagreement.
 
 With E = 1 (the network itself, not a vmap of one), the single network's parameters
 (``from_single``) and an all-ones mask, values, loss and Adam updates are ``q_network``'s exactly
@@ -94,6 +98,12 @@ def update(state: q_network.QTrainState, network: QEnsemble, obs: jax.Array, act
 def mean(values: jax.Array) -> jax.Array:
     """The planner's Q: the heads' mean. values [..., E] -> [...]."""
     return jnp.mean(values, axis=-1)
+
+
+def pessimistic(values: jax.Array) -> jax.Array:
+    """The planner's Q with pessimism: the heads' largest cost-to-go, max_e Qhat_e (clipped
+    double Q over E heads; module docstring). values [..., E] -> [...]."""
+    return jnp.max(values, axis=-1)
 
 
 def spread(values: jax.Array) -> jax.Array:

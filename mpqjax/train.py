@@ -85,6 +85,9 @@ class TrainConfig:
         particle and horizon step from the errors of Q and of the model, module docstring).
       ensemble: E, Q-heads of a ``q_ensemble.QEnsemble`` (bootstrap-trained; the planner's Q is
         their mean). 1 with the schedule is the paper's single network.
+      pessimistic_q: the planner's Q is the heads' largest cost-to-go instead of their mean
+        (``q_ensemble.pessimistic``, TD3's clipped double Q; not in the paper). Needs E >= 2 and
+        the schedule (the adaptive λ reads the mean and the spread).
     """
 
     mppi: mppi.MPPIConfig
@@ -101,6 +104,7 @@ class TrainConfig:
     normalize_obs: bool = False
     lambda_rule: str = "schedule"
     ensemble: int = 1
+    pessimistic_q: bool = False
 
     def __post_init__(self):
         check_positive_ints("TrainConfig", self, (
@@ -112,6 +116,10 @@ class TrainConfig:
         if self.lambda_rule == "adaptive" and self.exact_targets:
             raise ValueError("TrainConfig: the adaptive lambda_rule stores the planner's targets "
                              "(the practical modification); exact_targets is not supported with it")
+        if self.pessimistic_q and (self.ensemble < 2 or self.lambda_rule == "adaptive"):
+            raise ValueError("TrainConfig: pessimistic_q needs ensemble >= 2 (a max over one "
+                             "head is the head) and the schedule's λ (the adaptive rule reads "
+                             "the heads' mean and spread)")
         if any((not isinstance(w, int)) or w < 1 for w in self.q_hidden):
             raise ValueError(f"TrainConfig.q_hidden must be positive integers, got {self.q_hidden}")
         if self.buffer_size < self.batch_size:
@@ -342,10 +350,14 @@ class Trainer:
             return obs
         return running_statistics.normalize(obs, obs_stats)
 
-    def q_mean(self, q_params: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """The planner's Qhat of (already normalised) obs [..., O], action [..., A] -> [...]."""
+    def q_value(self, q_params: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The planner's Qhat of (already normalised) obs [..., O], action [..., A] -> [...]: the
+        network's, or the heads' mean (``pessimistic_q``: their largest)."""
         values = self.network.apply(q_params, obs, action)
-        return q_ensemble.mean(values) if self.heads else values
+        if not self.heads:
+            return values
+        reduce = q_ensemble.pessimistic if self.config.pessimistic_q else q_ensemble.mean
+        return reduce(values)
 
     def planner_q(self, state: TrainState) -> Any:
         """What ``q_fn`` plans with: Qhat's parameters, or with the adaptive λ (Qhat's, the error
@@ -363,7 +375,7 @@ class Trainer:
             return None
         env = self.env
         if not self.adaptive:
-            return lambda model, s, a: self.q_mean(
+            return lambda model, s, a: self.q_value(
                 q_params, self.normalize(env.observe(model, s), obs_stats), a)
         params, err_params, ready = q_params
 
@@ -502,7 +514,7 @@ class Trainer:
                 q_new, loss = q_network.update(q, self.network, x, batch.action, target)
             if self.adaptive:
                 err_target = model_error.targets(
-                    lambda o, a: self.q_mean(q.params, o, a), target, batch.cost,
+                    lambda o, a: self.q_value(q.params, o, a), target, batch.cost,
                     batch.model_cost, x, batch.action, self.normalize(batch.next_obs, obs_stats),
                     batch.next_action, self.normalize(batch.model_next_obs, obs_stats),
                     hparams.discount)

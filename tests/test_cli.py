@@ -76,6 +76,8 @@ def test_help_explains_every_flag():
     (["--buffer-size", "3000000000"], "overflows the program's int32"),
     (["--lambda-rule", "adaptive", "--exact-targets"], "does not combine with --exact-targets"),
     (["--ensemble", "0"], "--ensemble must be >= 1"),
+    (["--pessimistic-q"], "--pessimistic-q needs --ensemble 2 or more"),
+    (["--pessimistic-q", "--ensemble", "5", "--lambda-rule", "adaptive"], "--lambda-rule schedule"),
     (["--lambda-rule", "steve"], "invalid choice: 'steve'"),
 ])
 def test_bad_input_is_one_line_exit_2(args, words, tmp_path, monkeypatch, capsys):

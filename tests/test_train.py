@@ -117,6 +117,23 @@ def _toy(steps, **kw):
     return env, train.make_train(env, cfg), hp, evaluate.validation_starts(env, 8)
 
 
+def test_pessimistic_q_plans_with_the_largest_head():
+    """--pessimistic-q: the planner's Q is max_e Qhat_e of the same heads (exactly), above their
+    mean wherever the heads disagree; one head or the adaptive rule is refused."""
+    env, mean_t, hp, _ = _toy(40, ensemble=3)
+    _, max_t, _, _ = _toy(40, ensemble=3, pessimistic_q=True)
+    params = mean_t.init(jax.random.PRNGKey(0), hp).q.params
+    obs = jax.random.normal(jax.random.PRNGKey(1), (7, env.obs_dim))
+    act = jax.random.normal(jax.random.PRNGKey(2), (7, env.action_dim))
+    heads = mean_t.network.apply(params, obs, act)
+    np.testing.assert_array_equal(max_t.q_value(params, obs, act), heads.max(-1))
+    np.testing.assert_allclose(mean_t.q_value(params, obs, act), heads.mean(-1), rtol=1e-6)
+    assert float(jnp.min(max_t.q_value(params, obs, act) - mean_t.q_value(params, obs, act))) > 0
+    for bad in (dict(ensemble=1), dict(ensemble=3, lambda_rule="adaptive")):
+        with pytest.raises(ValueError, match="pessimistic_q needs ensemble >= 2"):
+            _toy(40, pessimistic_q=True, **bad)
+
+
 def test_exact_targets_recompute_by_planning():
     env, trainer, hp, starts = _toy(40, exact_targets=True)
     step = jax.jit(trainer.train_step)

@@ -91,6 +91,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ensemble", type=int, default=None,
                    help="Q-heads of a bootstrap ensemble, the planner's Q their mean [1; 5 with "
                         "--lambda-rule adaptive, which reads their spread]")
+    p.add_argument("--pessimistic-q", action="store_true",
+                   help="plan with the largest of the --ensemble heads' costs-to-go instead of "
+                        "their mean (TD3's clipped double Q over all heads; not in the paper): "
+                        "counters the soft-min's pick of the particle Q favours most, which every "
+                        "stored target feeds back. Needs --ensemble >= 2 and the schedule's λ")
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
                         "(slow) instead of storing the planner's value (the paper's practical variant)")
@@ -288,6 +293,10 @@ def resolve(args, env, grid=None) -> None:
     args.batch_size = pick(args.batch_size, d.batch_size)
     args.buffer_size = pick(args.buffer_size, d.buffer_size)
     args.ensemble = pick(args.ensemble, 5 if args.lambda_rule == "adaptive" else 1)
+    if args.pessimistic_q and (args.ensemble < 2 or args.lambda_rule == "adaptive"):
+        raise UsageError("--pessimistic-q needs --ensemble 2 or more (the largest of one head "
+                         "is the head) and --lambda-rule schedule (the adaptive rule reads the "
+                         "heads' mean and spread)")
     args.ppo_preset = pick(getattr(args, "ppo_preset", None), d.ppo_preset)
     ppo_steps, ppo_every = d.ppo_steps, d.ppo_eval_every
     if args.ppo_preset != d.ppo_preset:  # another preset than the task's: its own budget

@@ -140,7 +140,8 @@ def build_program(args, env, grid, placement: Placement = Placement()) -> Progra
         updates_per_step=args.updates_per_step, total_steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         episode_length=args.episode_length, exact_targets=args.exact_targets,
-        normalize_obs=args.normalize_obs, lambda_rule=args.lambda_rule, ensemble=args.ensemble)
+        normalize_obs=args.normalize_obs, lambda_rule=args.lambda_rule, ensemble=args.ensemble,
+        pessimistic_q=args.pessimistic_q)
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     per_point = [hparams(args, env, p) for p in grid]
     hp = jax.tree.map(lambda *x: jnp.stack(x), *[h for h in per_point for _ in seeds])

@@ -88,7 +88,8 @@ def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
         batch_size=config["batch_size"], total_steps=config["steps"],
         eval_every=config["eval_every"], eval_episodes=config["eval_episodes"],
         episode_length=config["episode_length"], normalize_obs=saved["obs_mean"] is not None,
-        lambda_rule=config.get("lambda_rule", "schedule"), ensemble=saved["ensemble"]))
+        lambda_rule=config.get("lambda_rule", "schedule"), ensemble=saved["ensemble"],
+        pessimistic_q=config.get("pessimistic_q", False)))
     params = pick(saved["params"])
     if adaptive:
         params = (params, pick(saved["error_params"]), jnp.asarray(saved["ready"][row]))
