@@ -147,7 +147,8 @@ def restore(directory: str, template: Any, step: Optional[int] = None) -> tuple[
 
 
 def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = None, *,
-           ensemble: int = 1, error_params: Any = None, ready: Any = None) -> None:
+           ensemble: int = 1, error_params: Any = None, ready: Any = None,
+           q_range: Any = None) -> None:
     """Writes the learned Qhat of N trajectories to ``path`` (flax msgpack, NumPy leaves).
 
     params: ``QNetwork`` parameters (``QEnsemble``'s with ``ensemble`` > 1) with a leading axis
@@ -155,7 +156,8 @@ def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = No
     point, seed); obs_stats: Brax's running statistics [N, O] when Q's input was normalised (only
     their mean and std are kept, all that ``running_statistics.normalize`` reads), else None.
     With the adaptive λ, error_params: the error network's parameters [N, ...] and ready [N]
-    (whether the rule had started), what the planner's λ is computed from.
+    (whether the rule had started), what the planner's λ is computed from. With ``clip_q``,
+    q_range [N, 2]: the (lowest, highest) target the planner clipped Qhat to.
     """
     tree = {"params": jax.tree.map(np.asarray, jax.device_get(params)),
             "hidden": [int(w) for w in hidden], "rows": list(rows)}
@@ -167,6 +169,8 @@ def save_q(path: str, params: Any, hidden, rows: list[dict], obs_stats: Any = No
     if error_params is not None:
         tree["error_params"] = jax.tree.map(np.asarray, jax.device_get(error_params))
         tree["ready"] = np.asarray(ready, bool)
+    if q_range is not None:
+        tree["q_range"] = np.asarray(q_range)
     data = serialization.msgpack_serialize(tree)
     tmp = path + ".tmp"
     with open(tmp, "wb") as f:
@@ -188,4 +192,5 @@ def load_q(path: str) -> dict:
     return {"params": tree["params"], "hidden": tuple(tree["hidden"]), "rows": tree["rows"],
             "ensemble": int(tree.get("ensemble", 1)),
             "obs_mean": tree.get("obs_mean"), "obs_std": tree.get("obs_std"),
-            "error_params": tree.get("error_params"), "ready": tree.get("ready")}
+            "error_params": tree.get("error_params"), "ready": tree.get("ready"),
+            "q_range": tree.get("q_range")}

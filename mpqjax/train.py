@@ -88,6 +88,8 @@ class TrainConfig:
       pessimistic_q: the planner's Q is the heads' largest cost-to-go instead of their mean
         (``q_ensemble.pessimistic``, TD3's clipped double Q; not in the paper). Needs E >= 2 and
         the schedule (the adaptive λ reads the mean and the spread).
+      clip_q: the planner's Q clipped to the range of the targets in the buffer
+        (``target_range``; not in the paper). Needs the stored targets and the schedule.
     """
 
     mppi: mppi.MPPIConfig
@@ -105,6 +107,7 @@ class TrainConfig:
     lambda_rule: str = "schedule"
     ensemble: int = 1
     pessimistic_q: bool = False
+    clip_q: bool = False
 
     def __post_init__(self):
         check_positive_ints("TrainConfig", self, (
@@ -120,6 +123,9 @@ class TrainConfig:
             raise ValueError("TrainConfig: pessimistic_q needs ensemble >= 2 (a max over one "
                              "head is the head) and the schedule's λ (the adaptive rule reads "
                              "the heads' mean and spread)")
+        if self.clip_q and (self.exact_targets or self.lambda_rule == "adaptive"):
+            raise ValueError("TrainConfig: clip_q needs the stored targets (not exact_targets) "
+                             "and the schedule's λ")
         if any((not isinstance(w, int)) or w < 1 for w in self.q_hidden):
             raise ValueError(f"TrainConfig.q_hidden must be positive integers, got {self.q_hidden}")
         if self.buffer_size < self.batch_size:
@@ -133,6 +139,25 @@ class TrainConfig:
     def num_blocks(self) -> int:
         """Training blocks of ``eval_every`` steps, each followed by a validation."""
         return self.total_steps // self.eval_every
+
+
+def target_range(buffer: replay.Buffer) -> tuple[jax.Array, jax.Array]:
+    """(lowest, highest) Q target the buffer holds ([], []); (-inf, inf) while it is empty.
+
+    Why ``clip_q`` plans with Qhat clipped to it: a target is y = c + γ V(s') with V a soft-min
+    over particles of λ-blends of model costs and Qhat (eqs. 8-10), so with Qhat inside
+    [lo, hi] every new target lies in [c_min (1 - γ^{H+1}) / (1 - γ) + γ^{H+1} lo, the same with
+    c_max and hi] (c_min, c_max: the task's per-step cost bounds; the soft-min is at least the
+    particles' min, and each n-step return in the blend is at least c_min (1 - γ^n) / (1 - γ) +
+    γ^n lo): the range can only move toward [c_min, c_max] / (1 - γ), the returns' own bounds,
+    and never past them. Unclipped, Qhat's extrapolation at the plans' end states,
+    outside its data, is what the soft-min picks when it is optimistic, and each target feeds it
+    back (docs/playground.md, cartpole balance). No bound of the task's costs is needed."""
+    valid = jnp.arange(replay.capacity(buffer)) < buffer.size
+    target = buffer.data.target
+    empty = buffer.size == 0
+    return (jnp.where(empty, -jnp.inf, jnp.min(jnp.where(valid, target, jnp.inf))),
+            jnp.where(empty, jnp.inf, jnp.max(jnp.where(valid, target, -jnp.inf))))
 
 
 class HParams(NamedTuple):
@@ -364,7 +389,8 @@ class Trainer:
         network's, and whether the rule has started: once the buffer was full; until then λ = 1,
         the paper's own start, while Q and the error network have seen too little)."""
         if not self.adaptive:
-            return state.q.params
+            return (state.q.params, target_range(state.buffer)) if self.config.clip_q \
+                else state.q.params
         ready = state.buffer.size >= replay.capacity(state.buffer)
         return (state.q.params, state.err.params, ready)
 
@@ -374,6 +400,10 @@ class Trainer:
         if not self.config.use_q:
             return None
         env = self.env
+        if not self.adaptive and self.config.clip_q:
+            params, (low, high) = q_params
+            return lambda model, s, a: jnp.clip(self.q_value(
+                params, self.normalize(env.observe(model, s), obs_stats), a), low, high)
         if not self.adaptive:
             return lambda model, s, a: self.q_value(
                 q_params, self.normalize(env.observe(model, s), obs_stats), a)

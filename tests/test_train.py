@@ -134,6 +134,35 @@ def test_pessimistic_q_plans_with_the_largest_head():
             _toy(40, pessimistic_q=True, **bad)
 
 
+def test_clip_q_plans_within_the_buffers_target_range():
+    """--clip-q: the planner's Q is Qhat clipped to [lowest, highest] target among the filled
+    rows (unfilled rows' zeros do not count; an empty buffer clips nothing); in a short run no
+    target falls below min(the first target, c_min / (1 - γ)), c_min = 0 on the point mass, as
+    ``train.target_range``'s docstring proves."""
+    env, trainer, hp, _ = _toy(40, clip_q=True)
+    s = trainer.init(jax.random.PRNGKey(0), hp)
+    low, high = train.target_range(s.buffer)
+    assert float(low) == -np.inf and float(high) == np.inf
+    data = s.buffer.data._replace(target=s.buffer.data.target.at[:3].set(jnp.array([-4., 2., -1.])))
+    low, high = train.target_range(s.buffer._replace(data=data, size=jnp.int32(3)))
+    assert (float(low), float(high)) == (-4.0, 2.0)  # row 3's zero is not a target yet
+    obs = jax.random.normal(jax.random.PRNGKey(1), (50, env.obs_dim)) * 30.0  # the state itself
+    act = jax.random.normal(jax.random.PRNGKey(2), (50, env.action_dim))
+    raw = trainer.q_value(s.q.params, obs, act)
+    q_fn = trainer.q_fn((s.q.params, (jnp.float32(-0.05), jnp.float32(0.05))))
+    np.testing.assert_array_equal(jax.vmap(lambda x, a: q_fn(None, x, a))(obs, act),
+                                  jnp.clip(raw, -0.05, 0.05))
+    assert float(jnp.max(jnp.abs(raw))) > 0.05  # the clip bites on these inputs
+    step = jax.jit(trainer.train_step)
+    for _ in range(35):
+        s, _ = step(s, hp)
+    targets = np.asarray(s.buffer.data.target[:int(s.buffer.size)])
+    assert len(targets) > 30 and targets.min() >= min(targets[0], 0.0) - 1e-6
+    for bad in (dict(exact_targets=True), dict(ensemble=5, lambda_rule="adaptive")):
+        with pytest.raises(ValueError, match="clip_q needs the stored targets"):
+            _toy(40, clip_q=True, **bad)
+
+
 def test_exact_targets_recompute_by_planning():
     env, trainer, hp, starts = _toy(40, exact_targets=True)
     step = jax.jit(trainer.train_step)

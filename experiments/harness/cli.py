@@ -96,6 +96,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                         "their mean (TD3's clipped double Q over all heads; not in the paper): "
                         "counters the soft-min's pick of the particle Q favours most, which every "
                         "stored target feeds back. Needs --ensemble >= 2 and the schedule's λ")
+    p.add_argument("--clip-q", action="store_true",
+                   help="plan with Q clipped to the range of the Q targets in the buffer (not in "
+                        "the paper): the targets then stay within the returns' own bounds, "
+                        "whatever Q makes of states outside its data (mpqjax.train.target_range)."
+                        " Not with --exact-targets or --lambda-rule adaptive")
     p.add_argument("--exact-targets", action="store_true",
                    help="Alg. 1 as written: recompute every minibatch target by planning from s' "
                         "(slow) instead of storing the planner's value (the paper's practical variant)")
@@ -203,6 +208,9 @@ def check_given(args) -> None:
         value = getattr(args, name, None)
         if value is not None and not value > 0:
             raise UsageError(f"--{name} must be > 0, got {value}")
+    if args.clip_q and (args.exact_targets or args.lambda_rule == "adaptive"):
+        raise UsageError("--clip-q clips to the stored targets with the schedule's λ: not with "
+                         "--exact-targets or --lambda-rule adaptive")
     if args.lambda_rule == "adaptive" and args.exact_targets:
         raise UsageError("--lambda-rule adaptive stores the planner's targets; it does not "
                          "combine with --exact-targets")

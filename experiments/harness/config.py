@@ -79,7 +79,8 @@ class RunConfig:
     process_id: Optional[int] = None
     processes: int = 1
     trajectory_rows: int = 1
-    pessimistic_q: bool = False  # a Q-learning option, last: records from before it lack it
+    pessimistic_q: bool = False  # Q-learning options, last: records from before them lack them
+    clip_q: bool = False
 
     def __post_init__(self):
         for f in dataclasses.fields(self):

@@ -283,7 +283,8 @@ def concat_q(paths, out):
     checkpoint.save_q(out, gather("params"), files[0]["hidden"],
                       [{"grid_point": r["grid_point"], "seed": int(r["seed"])}
                        for r, _, _ in entries], stats, ensemble=files[0]["ensemble"],
-                      error_params=gather("error_params"), ready=gather("ready"))
+                      error_params=gather("error_params"), ready=gather("ready"),
+                      q_range=gather("q_range"))
 
 
 def load_part_program(folder, program_name):

@@ -141,7 +141,7 @@ def build_program(args, env, grid, placement: Placement = Placement()) -> Progra
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         episode_length=args.episode_length, exact_targets=args.exact_targets,
         normalize_obs=args.normalize_obs, lambda_rule=args.lambda_rule, ensemble=args.ensemble,
-        pessimistic_q=args.pessimistic_q)
+        pessimistic_q=args.pessimistic_q, clip_q=args.clip_q)
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     per_point = [hparams(args, env, p) for p in grid]
     hp = jax.tree.map(lambda *x: jnp.stack(x), *[h for h in per_point for _ in seeds])
@@ -716,8 +716,10 @@ def save_q_file(session: Session, state, n_traj: int, name: str = report.Q_FILE)
     # parameters, the error network's and whether the rule has started)
     planner = jax.vmap(train.make_train(session.env, cfg).planner_q)(state)
     err = planner[1:] if state.err is not None else None
-    params = planner[0] if state.err is not None else planner
-    params, obs_stats, err = session.place.get((params, state.obs_stats, err), n_traj)
+    params = planner[0] if state.err is not None or cfg.clip_q else planner
+    q_range = jnp.stack(planner[1], -1) if cfg.clip_q else None  # [N, 2]
+    params, obs_stats, err, q_range = session.place.get(
+        (params, state.obs_stats, err, q_range), n_traj)
     if cluster.is_main():
         rows = [{"grid_point": mpq_key(p), "seed": int(seed)} for p in session.grid
                 for seed in session.program.seeds]
@@ -726,7 +728,7 @@ def save_q_file(session: Session, state, n_traj: int, name: str = report.Q_FILE)
         checkpoint.save_q(path, params, cfg.q_hidden, rows,
                           obs_stats, ensemble=cfg.ensemble,
                           error_params=None if err is None else err[0],
-                          ready=None if err is None else err[1])
+                          ready=None if err is None else err[1], q_range=q_range)
 
 
 def failure_line(session: Optional[Session], error: BaseException) -> str:

@@ -89,10 +89,14 @@ def load(folder: str, row: int = 0, step: int | None = None) -> SavedRun:
         eval_every=config["eval_every"], eval_episodes=config["eval_episodes"],
         episode_length=config["episode_length"], normalize_obs=saved["obs_mean"] is not None,
         lambda_rule=config.get("lambda_rule", "schedule"), ensemble=saved["ensemble"],
-        pessimistic_q=config.get("pessimistic_q", False)))
+        pessimistic_q=config.get("pessimistic_q", False),
+        clip_q=saved["q_range"] is not None))
     params = pick(saved["params"])
     if adaptive:
         params = (params, pick(saved["error_params"]), jnp.asarray(saved["ready"][row]))
+    if saved["q_range"] is not None:  # --clip-q: Q as the planner clipped it
+        low, high = jnp.asarray(saved["q_range"][row])
+        params = (params, (low, high))
     obs_stats = None
     if saved["obs_mean"] is not None:  # all that running_statistics.normalize reads
         mean, std = jnp.asarray(saved["obs_mean"][row]), jnp.asarray(saved["obs_std"][row])

@@ -21,4 +21,5 @@ bias0 --bias 0
 gamma0.9 --discount 0.9
 pessimistic2 --ensemble 2 --pessimistic-q
 pessimistic5 --ensemble 5 --pessimistic-q
+clipq --clip-q
 LIST
