@@ -178,7 +178,10 @@ def test_saved_q_loads_back_exactly(tmp_path):
                                want, rtol=1e-6)
     np.testing.assert_allclose(got["obs_mean"], obs.mean(1), rtol=1e-5)
     checkpoint.save_q(path, params, net.hidden, rows)  # no normalisation: no statistics
-    assert checkpoint.load_q(path)["obs_mean"] is None
+    assert checkpoint.load_q(path)["obs_mean"] is None and checkpoint.load_q(path)["q_range"] is None
+    q_range = np.array([[-12.5, 0.25], [-3.0, 1.0]], np.float32)  # --clip-q's, per trajectory
+    checkpoint.save_q(path, params, net.hidden, rows, q_range=q_range)
+    np.testing.assert_array_equal(checkpoint.load_q(path)["q_range"], q_range)
 
 
 def test_saved_q_keeps_an_ensemble_and_the_error_network(tmp_path):
