@@ -385,7 +385,8 @@ class Trainer:
         return reduce(values)
 
     def planner_q(self, state: TrainState) -> Any:
-        """What ``q_fn`` plans with: Qhat's parameters, or with the adaptive λ (Qhat's, the error
+        """What ``q_fn`` plans with: Qhat's parameters (with ``clip_q``, and the buffer's
+        ``target_range``), or with the adaptive λ (Qhat's, the error
         network's, and whether the rule has started: once the buffer was full; until then λ = 1,
         the paper's own start, while Q and the error network have seen too little)."""
         if not self.adaptive:
