@@ -358,3 +358,13 @@ def test_results_name_the_cpu_generation_not_only_its_model_name():
         assert set(ident["simd"]) <= set(report.SIMD_FLAGS)
         flags = next(line for line in text.splitlines() if line.startswith("flags")).split()
         assert ("avx2" in ident["simd"]) == ("avx2" in flags)
+
+
+def test_the_clip_q_suite_is_the_dmc_suite_with_q_clipped():
+    """dmc-clip-q changes one setting of the suite's MPQ(λ) programs, nothing else."""
+    suite, clipped = panels.PANELS["dmc"], panels.PANELS["dmc-clip-q"]
+    assert [p.name for p in suite.programs] == [p.name for p in clipped.programs]
+    for a, b in zip(suite.programs, clipped.programs):
+        assert (a.grid, a.methods) == (b.grid, b.methods)
+        extra = {"clip_q": True} if "mpq" in a.methods else {}
+        assert b.settings == {**a.settings, **extra}

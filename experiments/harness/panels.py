@@ -215,11 +215,11 @@ DMC_TASKS = (
 DMC_H, DMC_LONG_H = 8, 32
 
 
-def _dmc(env_name, slug):
+def _dmc(env_name, slug, **mpq_settings):
     point = GridPoint(slug, 1.0, 0.75, -0.5)
     env = f"playground:{env_name}"
-    return (Program(f"{slug}-h{DMC_H}", dict(env=env, horizon=DMC_H, eval_every=20_000),
-                    (point,)),
+    return (Program(f"{slug}-h{DMC_H}", dict(env=env, horizon=DMC_H, eval_every=20_000,
+                                             **mpq_settings), (point,)),
             Program(f"{slug}-h{DMC_LONG_H}", dict(env=env, horizon=DMC_LONG_H,
                                                   eval_every=20_000),
                     (point,), methods=("mppi-true", "mppi-biased")))
@@ -231,6 +231,16 @@ PANELS["dmc"] = Panel(
     "reaches what methods that learn their whole model (TD-MPC2, DreamerV3) and SAC publish at "
     "the same number of environment steps",
     "playground", tuple(p for name, slug in DMC_TASKS for p in _dmc(name, slug)), kind="suite")
+
+# The same suite with the planner's Q clipped to the buffer's target range (--clip-q, not in the
+# paper): on the tasks whose Q diverges at the suite's setting (docs/playground.md), is a bounded
+# target what they lacked? Every other setting is the suite's.
+PANELS["dmc-clip-q"] = Panel(
+    "dmc-clip-q", "beyond the paper (DMC suite, Q clipped to its targets)", "O3",
+    "with Q clipped to the range of its own targets, MPQ(λ) learns the DeepMind Control tasks "
+    "on which its Q diverges at the suite's setting",
+    "playground", tuple(p for name, slug in DMC_TASKS for p in _dmc(name, slug, clip_q=True)),
+    kind="suite")
 
 
 def scaled_steps(total: int, eval_every: int, scale: float) -> int:
