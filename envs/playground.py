@@ -84,6 +84,88 @@ def _reacher_on_this_mujoco() -> None:
     reacher._mpqjax_fixed = True
 
 
+def ball_touch_distances(mj_model: Any) -> Any:
+    """For ball in cup with the cup at rest (qpos 0, where dm_control draws the ball), a function
+    xz [2] (the ball's slide joints) -> [G] the distance from the ball's surface to each geom it
+    can collide with, less their margin: MuJoCo makes a contact where this is below 0, so the
+    ball touches something (dm_control's ``ncon > 0``) where any is. Closed form for the
+    model's geom types, the cup's capsules (distance to their segment less both radii) and the
+    ground plane (height above it less the radius), from the geoms' poses of one C forward pass:
+    cheaper to trace than an MJX collision pass (tests/test_playground.py checks it against C
+    MuJoCo's ``ncon`` on random draws)."""
+    import mujoco
+    m = mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ball_body, ball = m.body("ball").id, m.geom("ball").id
+    radius = m.geom_size[ball, 0]
+    centre0 = d.geom_xpos[ball].astype(np.float32)  # at qpos0, where the slide joints are 0
+    seg_a, seg_b, seg_r, planes = [], [], [], []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == ball_body or not (
+                m.geom_contype[g] & m.geom_conaffinity[ball]
+                or m.geom_contype[ball] & m.geom_conaffinity[g]):
+            continue
+        pos, axis = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3)[:, 2]
+        margin = max(m.geom_margin[g], m.geom_margin[ball])
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            half = m.geom_size[g, 1]
+            seg_a.append(pos - half * axis)
+            seg_b.append(pos + half * axis)
+            seg_r.append(m.geom_size[g, 0] + radius + margin)
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+            planes.append((pos, axis, radius + margin))
+        else:
+            raise NotImplementedError(f"geom {m.geom(g).name!r}: only capsules and planes")
+    seg_a, seg_b, seg_r = (np.array(x, np.float32) for x in (seg_a, seg_b, seg_r))
+    p_pos, p_normal, p_r = (np.array(x, np.float32) for x in zip(*planes))
+
+    def distances(xz):
+        c = centre0 + jnp.stack([xz[0], jnp.zeros_like(xz[0]), xz[1]])
+        ab = seg_b - seg_a
+        t = jnp.clip(jnp.sum((c - seg_a) * ab, -1) / jnp.sum(ab * ab, -1), 0.0, 1.0)
+        to_segment = jnp.linalg.norm(c - (seg_a + t[:, None] * ab), axis=-1) - seg_r
+        to_plane = jnp.sum((c - p_pos) * p_normal, -1) - p_r
+        return jnp.concatenate([to_segment, to_plane])
+    return distances
+
+
+def dm_control_ball_start(pg_env: Any, model: Any, key: chex.PRNGKey, state: Any) -> Any:
+    """dm_control's start for ball in cup (``ball_in_cup.BallInCup.initialize_episode``), which
+    Playground 0.2's ``BallInCup.reset`` drops: there every episode starts at the model's default,
+    the ball hanging 0.4 m under the cup at rest, whatever the key. dm_control draws the ball's
+    slide joints from U(-0.2, 0.2) (x) and U(0.2, 0.5) (z, above its body's 0.2 m: 0.4 to 0.7 m
+    up, the cup's rim at 0.6 m and its floor at 0.5 m), again while the ball touches anything
+    (``ncon > 0`` after a forward pass); TD-MPC2's, DreamerV3's and SAC's published curves start
+    there. Here the same draw, redrawn in a ``while_loop`` while ``ball_touch_distances`` has one
+    below 0 (about 1 draw in 6), then one MJX forward pass at the start. ``state`` is
+    Playground's reset; returns it with the drawn start's data and observation (qpos, qvel)."""
+    mjx = base.import_mjx()
+    m = pg_env.mj_model
+    adr = np.asarray(m.jnt_qposadr[[m.joint("ball_x").id, m.joint("ball_z").id]])
+    touch = _ball_touch(m)
+    low, high = jnp.array([-0.2, 0.2]), jnp.array([0.2, 0.5])
+
+    def draw(carry):
+        key, k = jax.random.split(carry[0])
+        xz = jax.random.uniform(k, (2,), minval=low, maxval=high)
+        return key, xz, jnp.any(touch(xz) < 0)
+
+    _, xz, _ = jax.lax.while_loop(lambda c: c[2], draw, draw((key, low, True)))
+    data = mjx.forward(model, state.data.replace(qpos=state.data.qpos.at[adr].set(xz)))
+    return state.replace(data=data, obs=pg_env.unwrapped._get_obs(data, state.info))
+
+
+@functools.lru_cache(maxsize=None)
+def _ball_touch(mj_model: Any) -> Any:
+    return ball_touch_distances(mj_model)
+
+
+# Where Playground's reset differs from dm_control's, whose starts the published numbers come
+# from: env name -> (Playground env, model, key, Playground's reset state) -> dm_control's start
+DM_CONTROL_STARTS = {"BallInCup": dm_control_ball_start}
+
+
 @contextlib.contextmanager
 def stepped_by(physics: Any):
     """Within the block, Playground's envs step their physics with ``physics`` (the signature of
@@ -119,12 +201,14 @@ class PlaygroundTask(Env):
 
     The state is Playground's ``State`` (data, obs, reward, done, metrics, info); ``done`` is not
     used (episodes last ``episode_length`` steps, as in the env's own training loops).
+    ``dm_control_starts``: reset to dm_control's start distribution where Playground's reset
+    differs from it (``DM_CONTROL_STARTS``: ball in cup); False keeps Playground's reset.
     """
 
     cost_scale = 1.0  # dm_control rewards are in [0, 1] per step; the first ones are near 0
 
     def __init__(self, env_name: str, physics: str = "mjx", fields: tuple = BIASED_FIELDS,
-                 config_overrides: dict | None = None):
+                 config_overrides: dict | None = None, dm_control_starts: bool = True):
         if not available():
             raise ImportError("Playground tasks need the optional extra: pip install "
                               "'mpqjax[playground]' (or pip install \".[playground]\" in a clone)")
@@ -144,6 +228,8 @@ class PlaygroundTask(Env):
         self.mj_model = self._pg.mj_model
         self.name = PREFIX + env_name
         self.fields = tuple(fields)
+        # dm_control's start distribution where Playground's reset lacks it (DM_CONTROL_STARTS)
+        self._start = DM_CONTROL_STARTS.get(env_name) if dm_control_starts else None
         # Playground's observation_size traces a reset; this one trace serves it and the
         # state's size (the memory check), where each costs seconds for an MJX forward pass
         self.state_struct = jax.eval_shape(self._pg.reset, jax.random.PRNGKey(0))
@@ -214,7 +300,10 @@ class PlaygroundTask(Env):
     def _reset(self) -> Any:
         def reset(key, model):
             with on_model(self._pg, model) as env, level_barriers(), self._physics():
-                return env.reset(key)
+                if self._start is None:
+                    return env.reset(key)
+                k_env, k_start = jax.random.split(key)
+                return self._start(env, model, k_start, env.reset(k_env))
         return base.traced_once(reset)
 
     @functools.cached_property

@@ -169,6 +169,51 @@ def test_both_reachers_build_with_the_pinned_mujoco():
         assert (task.obs_dim, task.action_dim) == (6, 2)
 
 
+@needs_extra
+def test_ball_in_cup_starts_where_dm_control_draws_them():
+    """Playground 0.2's BallInCup resets to one state whatever the key; ours draws dm_control's
+    (ball_x ~ U(-0.2, 0.2), ball_z ~ U(0.2, 0.5), redrawn while it touches anything): every start
+    in that box, none touching by C MuJoCo's own contacts, each key its own, the data forwarded
+    at it; the closed-form touch test equals C MuJoCo's ``ncon > 0`` on random draws (touching
+    ones among them); and ``dm_control_starts=False`` keeps Playground's one start."""
+    import mujoco
+    task = envs.make("playground:BallInCup", physics="c")
+    m, model = task.mj_model, task.nominal_model()
+    starts = jax.jit(jax.vmap(task.reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.PRNGKey(0), 64), model)
+    q = np.asarray(starts.data.qpos)
+    ball = m.jnt_qposadr[[m.joint("ball_x").id, m.joint("ball_z").id]]
+    np.testing.assert_array_equal(np.delete(q, ball, axis=1), 0.0)  # the cup at rest
+    assert (np.abs(q[:, ball[0]]) <= 0.2).all() and (q[:, ball[0]] ** 2).mean() > 0.005
+    assert ((q[:, ball[1]] >= 0.2) & (q[:, ball[1]] <= 0.5)).all()
+    assert len(np.unique(q[:, ball[0]])) == 64
+    np.testing.assert_array_equal(np.asarray(starts.obs), np.concatenate(
+        [q, np.asarray(starts.data.qvel)], axis=1))
+    d = mujoco.MjData(m)
+    for qpos, xpos in zip(q, np.asarray(starts.data.xpos)):
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        assert d.ncon == 0
+        np.testing.assert_allclose(xpos, d.xpos, atol=1e-5)  # poses of the drawn start
+
+    touch = jax.jit(jax.vmap(playground.ball_touch_distances(m)))
+    xz = np.random.default_rng(0).uniform([-0.2, 0.2], [0.2, 0.5], (600, 2))
+    ncon = []
+    for x, z in xz:
+        d.qpos[:] = 0.0
+        d.qpos[ball] = x, z
+        mujoco.mj_forward(m, d)
+        ncon.append(d.ncon)
+    theirs = np.array(ncon) > 0
+    assert 0.1 < theirs.mean() < 0.3  # both kinds among the draws
+    np.testing.assert_array_equal(np.asarray((touch(xz) < 0).any(axis=1)), theirs)
+
+    pg = playground.PlaygroundTask("BallInCup", physics="c", dm_control_starts=False)
+    one = jax.jit(jax.vmap(pg.reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.PRNGKey(0), 2), model)
+    np.testing.assert_array_equal(np.asarray(one.data.qpos), 0.0)
+
+
 def test_an_env_that_fails_to_build_is_one_line_exit_2(tmp_path, monkeypatch):
     """Any error while a task's model builds becomes one line naming the env and the cause."""
     import mpqjax.envs as envs
