@@ -115,8 +115,9 @@ def ball_touch_distances(mj_model: Any) -> Any:
             seg_r.append(m.geom_size[g, 0] + radius + margin)
         elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
             planes.append((pos, axis, radius + margin))
-        else:
-            raise NotImplementedError(f"geom {m.geom(g).name!r}: only capsules and planes")
+        else:  # ball in cup's model has no other kind the ball can touch
+            raise ValueError(f"ball in cup: geom {m.geom(g).name!r} the ball can touch is "
+                             f"neither a capsule nor a plane; this model is not dm_control's")
     seg_a, seg_b, seg_r = (np.array(x, np.float32) for x in (seg_a, seg_b, seg_r))
     p_pos, p_normal, p_r = (np.array(x, np.float32) for x in zip(*planes))
 
@@ -143,7 +144,7 @@ def dm_control_ball_start(pg_env: Any, model: Any, key: chex.PRNGKey, state: Any
     mjx = base.import_mjx()
     m = pg_env.mj_model
     adr = np.asarray(m.jnt_qposadr[[m.joint("ball_x").id, m.joint("ball_z").id]])
-    touch = _ball_touch(m)
+    touch = ball_touch_distances(m)  # one C forward pass, once per trace of the reset
     low, high = jnp.array([-0.2, 0.2]), jnp.array([0.2, 0.5])
 
     def draw(carry):
@@ -154,11 +155,6 @@ def dm_control_ball_start(pg_env: Any, model: Any, key: chex.PRNGKey, state: Any
     _, xz, _ = jax.lax.while_loop(lambda c: c[2], draw, draw((key, low, True)))
     data = mjx.forward(model, state.data.replace(qpos=state.data.qpos.at[adr].set(xz)))
     return state.replace(data=data, obs=pg_env.unwrapped._get_obs(data, state.info))
-
-
-@functools.lru_cache(maxsize=None)
-def _ball_touch(mj_model: Any) -> Any:
-    return ball_touch_distances(mj_model)
 
 
 # Where Playground's reset differs from dm_control's, whose starts the published numbers come
