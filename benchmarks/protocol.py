@@ -121,14 +121,16 @@ def main(argv=None):
                     keys = jax.random.split(jax.random.PRNGKey(0), S)
                     state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
 
-                    def steps(st, h, trainer=trainer):
-                        return jax.lax.scan(lambda c, _: trainer.train_step(c, h), st, None,
-                                            length=args.scan_steps)[0]
+                    def steps(st, h, trainer=trainer):  # the training loop's own scan
+                        return trainer.train_steps(st, h, args.scan_steps)[0]
 
                     t0 = time.perf_counter()
                     run = jax.jit(wrap(jax.vmap(steps, (0, None)))).lower(state, hp).compile()
                     row[f"{name}_compile_s"] = time.perf_counter() - t0
                     state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
+                    # timed from an episode's first step, the phase train_steps compiled for (the
+                    # episode under way just runs on: the same cost per step)
+                    state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
                     progs[name] = (lambda run=run, state=state: run(state, hp))
                     if not args.no_validation:
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(

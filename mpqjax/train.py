@@ -458,8 +458,17 @@ class Trainer:
             episode_step=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32),
             obs_stats=obs_stats, err=err)
 
-    def train_step(self, state: TrainState, hparams: HParams) -> tuple[TrainState, StepMetrics]:
-        """One real step: plan (biased model), store target, act (true world), update Qhat."""
+    def train_step(self, state: TrainState, hparams: HParams,
+                   episode_end: Any = None) -> tuple[TrainState, StepMetrics]:
+        """One real step: plan (biased model), store target, act (true world), update Qhat.
+
+        ``episode_end``: None computes the next episode's start at every step and keeps it where
+        the episode ends (under ``vmap`` the episode's end is batched, so a branch would run both
+        sides anyway). ``train_steps`` passes an *unbatched* boolean from its own step index
+        instead, and the start is computed under ``lax.cond`` at episode ends only: a
+        Playground reset is an MJX forward pass with collisions, and the cheetah's settles for
+        200 physics steps (about half of its training step's C MuJoCo time; docs/performance.md).
+        """
         cfg, env = self.config, self.env
         true_model, biased_model = self.models(hparams)
         key, k_plan, k_reset, k_update = jax.random.split(state.key, 4)
@@ -506,7 +515,16 @@ class Trainer:
                 k_update, (q_state, err_state), buffer, hparams, lam, obs_stats)
 
         # Time limit: start a new episode from a random state with a fresh warm start.
-        reset_state = env.reset(k_reset, true_model)
+        if episode_end is None:
+            reset_state = env.reset(k_reset, true_model)
+        else:
+            # A state whose episode ends where the caller's index says it does not (it was not
+            # at an episode start when train_steps began) gets NaN, never a silent non-reset.
+            poison = lambda: jax.tree.map(
+                lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.inexact)
+                else x, next_env_state)
+            reset_state = jax.lax.cond(episode_end, lambda: env.reset(k_reset, true_model),
+                                       poison)
         select = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
         new_state = TrainState(
             key=key, q=q_state, buffer=buffer,
@@ -587,6 +605,25 @@ class Trainer:
             biased_model, starts, self.config.episode_length, self.q_fn(q_params, obs_stats))
         return result
 
+    def train_steps(self, state: TrainState, hparams: HParams, length: int,
+                    phase: Optional[int] = 0) -> tuple[TrainState, StepMetrics]:
+        """``length`` training steps under ``lax.scan`` -> (state, StepMetrics [length]).
+
+        ``phase``: how many steps into its episode ``state`` is (a Python int; ``init``'s state
+        and every ``train_block``'s are at 0 when ``eval_every`` is a multiple of
+        ``episode_length``). The next episode's start is then computed at episode ends only,
+        from the scan's own (unbatched) index, so a ``vmap`` over seeds keeps it a branch.
+        None: ``train_step``'s every-step reset (any state). Both are the same computation (to
+        the bit where checked, compiled with XLA's default emitters).
+        """
+        n = self.config.episode_length
+        if phase is None:
+            return jax.lax.scan(lambda c, _: self.train_step(c, hparams), state, None,
+                                length=length)
+        return jax.lax.scan(
+            lambda c, i: self.train_step(c, hparams, (phase + i + 1) % n == 0), state,
+            jnp.arange(length))
+
     def train_block(self, state: TrainState, hparams: HParams, starts: Any,
                     do_train: Any = True) -> tuple[TrainState, BlockMetrics]:
         """``eval_every`` training steps under ``lax.scan``, then one validation.
@@ -596,8 +633,10 @@ class Trainer:
         """
 
         def run(s):
-            s, metrics = jax.lax.scan(lambda c, _: self.train_step(c, hparams), s, None,
-                                      length=self.config.eval_every)
+            # every block starts an episode where eval_every is a multiple of its length
+            aligned = self.config.eval_every % self.config.episode_length == 0
+            s, metrics = self.train_steps(s, hparams, self.config.eval_every,
+                                          0 if aligned else None)
             # train_max.cost is max |c| (the divergence bound's scale; a task's costs may be
             # negative, e.g. -reward of a Playground env)
             return s, (jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics),

@@ -1,10 +1,14 @@
 """Buffer, lambda schedule, the training step (practical and exact targets), recompiles, learning."""
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import commands
 from mpqjax import buffer as replay
 from mpqjax import evaluate, mppi, schedule, train
 from toy_env import PointMass
@@ -104,6 +108,67 @@ def test_vmap_over_seeds_matches_single_runs(cart_run):
         si, mi = fns["step"](jax.tree.map(lambda x: x[i], s), hp)
         np.testing.assert_allclose(mb.value[i], mi.value, rtol=1e-4)
         np.testing.assert_allclose(sb.env_state.qpos[i], si.env_state.qpos, rtol=1e-5, atol=1e-6)
+
+
+def _count(jaxpr, name):
+    """Equations of primitive ``name`` in a jaxpr and every jaxpr nested in it."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == name
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    n += _count(inner, name)
+    return n
+
+
+_RESET_BITS = """
+import jax, numpy as np
+import mpqjax.envs as envs
+from mpqjax import mppi, train
+cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=4, num_particles=8), buffer_size=64,
+                        batch_size=4, total_steps=12, eval_every=12, episode_length=10)
+trainer, hp = train.make_train(envs.make("cartpole"), cfg), train.make_hparams()
+seeds = jax.vmap(trainer.init, (0, None))(jax.random.split(jax.random.PRNGKey(3), 2), hp)
+runs = [jax.jit(jax.vmap(lambda s, p=p: trainer.train_steps(s, hp, 12, p)))(seeds)
+        for p in (None, 0)]
+for a, b in zip(*(jax.tree.leaves(r) for r in runs)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+print(int(runs[1][0].step[0]), int(runs[1][0].episode_step[0]))
+"""
+
+
+def test_resets_only_at_episode_ends(cart_run):
+    """train_steps with a known phase computes the next episode's start at episode ends only, and
+    changes no number: 12 steps through an episode end (step 10) equal the every-step reset's
+    (to the suite's rounding here, to the bit as runs compile: the next test); under vmap over
+    seeds the reset stays a branch (a ``cond`` that the every-step path lacks); a state not at
+    the phase it is told gets NaN where its episode ends, not a silent non-reset."""
+    trainer, hp, _, fns = cart_run
+    state = fns["init"](jax.random.PRNGKey(3), hp)
+    want, _ = jax.jit(lambda s, h: trainer.train_steps(s, h, 12, None))(state, hp)
+    got, m = jax.jit(lambda s, h: trainer.train_steps(s, h, 12, 0))(state, hp)
+    assert m.cost.shape == (12,) and int(got.step) == 12 and int(got.episode_step) == 2
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)
+    seeds = jax.vmap(trainer.init, (0, None))(jax.random.split(jax.random.PRNGKey(4), 2), hp)
+    conds = [_count(jax.make_jaxpr(jax.vmap(lambda s, p=p: trainer.train_steps(s, hp, 12, p)))(
+        seeds).jaxpr, "cond") for p in (None, 0)]
+    assert conds[1] == conds[0] + 1
+    off, _ = jax.jit(lambda s, h: trainer.train_steps(s, h, 12, 3))(state, hp)  # really phase 0
+    assert bool(jnp.all(jnp.isnan(off.env_state.qpos)))
+
+
+@pytest.mark.slow  # a subprocess
+def test_resets_only_at_episode_ends_bit_identical():
+    # as runs compile it: XLA's own fusion emitters (the suite's elemental ones round the
+    # branch's and the every-step program's fusions differently)
+    r = subprocess.run([sys.executable, "-P", "-c", _RESET_BITS],
+                       env=commands.env(run_emitters=True), capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["12", "2"]
 
 
 # ------------------------------------------------------------------ toy env: exact targets, learning
