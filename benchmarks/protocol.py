@@ -15,6 +15,9 @@ program once (reported as compile time), then times, median of --repeats:
   (``planner_step.replay_floor_fn``): the floor of the same physics steps to the letter. On
   peg the two differ: the planner's states touch the hole and its walls, where C MuJoCo's solver
   works harder than for an arm in free space.
+- ``mjx_floor`` (``one`` variant): the MJX physics of the planning alone, the same S x K x H
+  rollouts from the training's own states on the biased model, --scan-steps times under one
+  scan, without Q, MPPI's update or learning (``mjx_floor_fn``): an MJX task's "rollout alone".
 
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
@@ -39,6 +42,33 @@ import os
 import resource
 import sys
 import time
+
+
+def mjx_floor_fn(env, states, hparams, seeds, particles, horizon, steps):
+    """A zero-argument callable: ``steps`` times the MJX rollouts one planning step makes,
+    ``seeds`` x ``particles`` action sequences of ``horizon`` steps on the biased model from
+    each seed's training state (``states``, batched over seeds), fresh random actions each
+    time and every cost consumed, under one ``lax.scan`` as the training program runs them; no
+    Q, no MPPI update, no learning. The floor of the "MJX rollout alone" for MJX tasks."""
+    import jax
+    import jax.numpy as jnp
+    from mpqjax import mppi
+
+    dyn = mppi.planner_dynamics(env)
+    _, biased = env.make_models(env.nominal_model(), hparams.bias)
+    shape = (seeds, particles, horizon, env.action_dim)
+
+    def one(total, i):
+        a = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), i), shape,
+                               minval=-1.0, maxval=1.0)
+        roll = lambda s, acts: mppi.rollout(biased, s, acts, dyn, None)[0]
+        costs = jax.vmap(lambda s, acts: jax.vmap(lambda x: roll(s, x))(acts))(
+            states.env_state, a)
+        return total + jnp.sum(costs), None
+
+    run = jax.jit(lambda: jax.lax.scan(one, jnp.float32(0.0), jnp.arange(steps))[0])
+    jax.block_until_ready(run())  # compiled and warm
+    return run
 
 
 def main(argv=None):
@@ -108,7 +138,7 @@ def main(argv=None):
         for K in args.particles:
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
-                progs, evals = {}, {}
+                progs, evals, progs_state = {}, {}, {}
                 for name, (v_env, axis, wrap, rule) in variants.items():
                     cfg = train.TrainConfig(
                         mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
@@ -132,6 +162,7 @@ def main(argv=None):
                     # episode under way just runs on: the same cost per step)
                     state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
                     progs[name] = (lambda run=run, state=state: run(state, hp))
+                    progs_state[name] = state
                     if not args.no_validation:
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
                             k, q, jnp.float32(0.8), hp, starts))
@@ -155,8 +186,17 @@ def main(argv=None):
                     if "c" in evals:
                         val_calls["replay_floor"], pool = replay_floor_fn(c_phys, evals["c"])
                         pools.append(pool)
+                if "one" in progs:  # and the MJX physics of the planning alone (the same
+                    # S x K x H rollouts from the training's own states, no Q, no learning)
+                    calls["mjx_floor"] = mjx_floor_fn(variants["one"][0], progs_state["one"],
+                                                      hp, S, K, H, args.scan_steps)
                 medians = interleaved(calls, args.repeats)
                 floor_step = medians["floor"] / reps
+                if "mjx_floor" in medians:
+                    mjx_step = medians["mjx_floor"] / args.scan_steps
+                    row.update(mjx_floor_step_ms=1e3 * mjx_step,
+                               one_step_over_mjx_floor=medians["one"] / args.scan_steps
+                               / mjx_step)
                 row["floor_step_ms"] = 1e3 * floor_step
                 val = interleaved(val_calls, 2) if val_calls else {}
                 for pool in pools:
@@ -191,6 +231,9 @@ def main(argv=None):
                                     f"{name}_protocol_over_floor": predicted / floor_total})
                         msg += (f", validation {val[name]:5.1f} s, protocol "
                                 f"{predicted / 60:5.1f} min = {predicted / floor_total:.2f}x floor")
+                    if name == "one" and "mjx_floor_step_ms" in row:
+                        msg += (f"; against its MJX planning rollouts alone: step "
+                                f"{row['one_step_over_mjx_floor']:.2f}x")
                     if name == "c" and "c_replay_floor_step_ms" in row:
                         msg += (f"; against the replayed physics: step "
                                 f"{row['c_step_over_replay_floor']:.2f}x")

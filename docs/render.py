@@ -149,6 +149,14 @@ BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",), _ad
 _C_CMD = "`python benchmarks/task_step.py --envs peg --variants c --repeats {repeats}`"
 _PROTOCOL = "results/benchmarks/protocol-peg-c-replay.json"
 BENCH_ROWS = {
+    "playground-mjx-protocol": (
+        ["task (MJX, 3 seeds, K = 60, H = 8)", "per real step", "its planning rollouts alone",
+         "ratio (target 1.3x)", "vs C floor of the same model steps", "compile"],
+        [(f"results/benchmarks/protocol-playground-mjx-{t}.json", 0, [
+            "{env}", "{one_step_ms:.2f} ms", "{mjx_floor_step_ms:.2f} ms",
+            "{one_step_over_mjx_floor:.2f}x", "{one_step_over_floor:.2f}x",
+            "{one_compile_s:.1f} s"])
+         for t in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]),
     "physics-on-cpu": (
         ["what is timed", "ours", "replayed physics", "ratio (target)", "over the generic floor",
          "command"],
