@@ -149,6 +149,13 @@ BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",), _ad
 _C_CMD = "`python benchmarks/task_step.py --envs peg --variants c --repeats {repeats}`"
 _PROTOCOL = "results/benchmarks/protocol-peg-c-replay.json"
 BENCH_ROWS = {
+    "playground-c-protocol": (
+        ["task (C MuJoCo, 3 seeds, K = 60, H = 8)", "per real step", "replayed physics",
+         "ratio (target 1.3x)", "compile"],
+        [(f"results/benchmarks/protocol-playground-{t}.json", 0, [
+            "{env}", "{c_step_ms:.1f} ms", "{c_replay_floor_step_ms:.1f} ms",
+            "{c_step_over_replay_floor:.2f}x", "{c_compile_s:.1f} s"])
+         for t in ("cheetah", "c-HopperStand", "c-FingerSpin", "c-BallInCup")]),
     "playground-mjx-protocol": (
         ["task (MJX, 3 seeds, K = 60, H = 8)", "per real step", "its planning rollouts alone",
          "ratio (target 1.3x)", "vs C floor of the same model steps", "compile"],
