@@ -55,20 +55,23 @@ def mjx_floor_fn(env, states, hparams, seeds, particles, horizon, steps):
     from mpqjax import mppi
 
     dyn = mppi.planner_dynamics(env)
-    _, biased = env.make_models(env.nominal_model(), hparams.bias)
     shape = (seeds, particles, horizon, env.action_dim)
 
-    def one(total, i):
-        a = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), i), shape,
-                               minval=-1.0, maxval=1.0)
-        roll = lambda s, acts: mppi.rollout(biased, s, acts, dyn, None)[0]
-        costs = jax.vmap(lambda s, acts: jax.vmap(lambda x: roll(s, x))(acts))(
-            states.env_state, a)
-        return total + jnp.sum(costs), None
+    def floor(starts, bias):  # the model and the states traced, as in the training program
+        _, biased = env.make_models(env.nominal_model(), bias)
 
-    run = jax.jit(lambda: jax.lax.scan(one, jnp.float32(0.0), jnp.arange(steps))[0])
-    jax.block_until_ready(run())  # compiled and warm
-    return run
+        def one(total, i):
+            a = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), i), shape,
+                                   minval=-1.0, maxval=1.0)
+            roll = lambda s, acts: mppi.rollout(biased, s, acts, dyn, None)[0]
+            costs = jax.vmap(lambda s, acts: jax.vmap(lambda x: roll(s, x))(acts))(starts, a)
+            return total + jnp.sum(costs), None
+
+        return jax.lax.scan(one, jnp.float32(0.0), jnp.arange(steps))[0]
+
+    run = jax.jit(floor).lower(states.env_state, hparams.bias).compile()
+    jax.block_until_ready(run(states.env_state, hparams.bias))  # warm
+    return lambda: run(states.env_state, hparams.bias)
 
 
 def main(argv=None):
