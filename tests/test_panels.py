@@ -339,6 +339,11 @@ def test_the_dmc_suite_tabulates_and_draws_beside_the_published_curves(tmp_path)
     tdmpc2 = published.summary("cartpole-swingup")["TD-MPC2"]
     assert tdmpc2[0][0] == 100000 and published.control_steps(tdmpc2[0][0]) == 200000
     assert "200,000 control steps" in text
+    # a seed whose file has no row at a step: the mean is over the others (DreamerV3's walker
+    # seed 3 at 200k), never a None in the sum
+    (_, m1, s1), (_, m2, s2) = published.summary("walker-walk")["DreamerV3"]
+    assert abs(m1 - (669.2 + 651.8 + 569.4) / 3) < 1e-9 and s1 is not None
+    assert abs(m2 - (855.3 + 749.4) / 2) < 1e-9 and abs(s2 - (855.3 - 749.4) / 2) < 1e-9
     path = str(tmp_path / "suite.png")
     figure_report.draw(panel, results, plan, finished, path)
     assert os.path.getsize(path) > 20000

@@ -31,11 +31,12 @@ def control_steps(agent_steps: int) -> int:
 
 def summary(task: str, data: dict | None = None) -> dict:
     """{method: [(agent steps, mean, s.e.) at each published step]} of one task (TD-MPC2's
-    name, e.g. ``cartpole-swingup``); a method the data lacks for it is absent."""
+    name, e.g. ``cartpole-swingup``); a method the data lacks for it is absent. A seed's value
+    is null where its file has no row at that step: the mean is over the seeds that have one."""
     data = data or load()
     out = {}
     for method, entry in data["tasks"].get(task, {}).items():
         seeds = list(entry["seeds"].values())
-        out[method] = [(step, *mean_se([s[i] for s in seeds]))
+        out[method] = [(step, *mean_se([s[i] for s in seeds if s[i] is not None]))
                        for i, step in enumerate(data["steps"])]
     return out
