@@ -318,3 +318,45 @@ def test_contact_free_envs_and_the_acrobot_stay_on_mjx_by_default(task):
     assert task.cpu_physics == "mjx" and not playground.has_contacts(task.mj_model)
     acrobot = envs.make("playground:AcrobotSwingup")  # contacts possible, never made
     assert playground.has_contacts(acrobot.mj_model) and acrobot.cpu_physics == "mjx"
+
+
+
+# Stepped by the tests above already: CartpoleSwingup (the module's task), CheetahRun and
+# FingerSpin (C against MJX), BallInCup (its dm_control starts, stepped on C MuJoCo).
+STEPPED_ABOVE = {"CartpoleSwingup", "CheetahRun", "FingerSpin", "BallInCup"}
+
+
+def _suite_tasks():
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from harness import panels
+    return [name for name, _ in panels.DMC_TASKS if name not in STEPPED_ABOVE]
+
+
+@needs_extra
+@pytest.mark.parametrize("name", _suite_tasks())
+def test_every_suite_task_builds_and_steps_through_the_adapter(name):
+    """Each other task of the dmc panels, on its default physics here (C MuJoCo for contact
+    tasks on a CPU): a reset and one step with the true and one with the biased model, in one
+    compiled function. dm_control's rewards are in [0, 1] (our cost is minus the reward), the
+    observation is Playground's, the episode its 1000 steps, and half the masses move the
+    state another way."""
+    task = envs.make(playground.PREFIX + name)
+    true_model, biased = task.make_models(task.nominal_model(), -0.5)
+    act = jnp.full((task.action_dim,), 0.5)
+
+    @jax.jit
+    def run(key):
+        s = task.reset(key, true_model)
+        out = []
+        for model in (true_model, biased):
+            s1, c = task.step(model, s, act)
+            out.append((task.observe(model, s1), c, s1.data.qvel))
+        return out
+
+    (obs, cost, qvel), (_, cost_b, qvel_b) = run(jax.random.PRNGKey(0))
+    assert obs.shape == (task.obs_dim,) == (task.playground_env.observation_size,)
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(qvel))
+    for c in (cost, cost_b):
+        assert 0.0 <= -float(c) <= 1.0, c
+    assert task.episode_length == 1000
+    assert float(jnp.max(jnp.abs(qvel - qvel_b))) > 0.0  # half the masses: another motion
