@@ -469,6 +469,9 @@ def do_list(args, argv) -> int:
 
 
 def do_table(args, argv) -> int:
+    if not os.path.exists(os.path.join(args.dir, SPEC)):  # e.g. a run.py run's folder
+        raise cli.UsageError(f"--table {args.dir}: no {SPEC} (not a figure folder; run.py "
+                             "prints its own table at the end, and its results.json keeps it)")
     try:  # load_run checks the SHA256SUMS (once) before reading
         results, rows = figure_report.load_run(args.dir)
     except RuntimeError as e:

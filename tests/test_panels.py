@@ -56,6 +56,8 @@ def test_list_and_bad_input():
                         (["--merge", "a", "--scale", "0.5"], "drop --scale"),
                         (["--table", "a", "--out", "b"], "drop --out"),
                         (["table", "a", "--out", "b"], "drop --out"),
+                        (["table", os.path.join(ROOT, "results", "adaptive-h32-20k-3seeds")],
+                         "not a figure folder; run.py prints"),
                         (["decay-h32", "--resume", "a"], "drop the panel name"),
                         (["run", "decay-h32", "--every", "8"], "drop --every"),
                         (["resume", "nosuch"], "no such folder"),
