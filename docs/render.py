@@ -155,7 +155,7 @@ BENCH_ROWS = {
         [(f"results/benchmarks/protocol-playground-{t}.json", 0, [
             "{env}", "{c_step_ms:.1f} ms", "{c_replay_floor_step_ms:.1f} ms",
             "{c_step_over_replay_floor:.2f}x", "{c_compile_s:.1f} s"])
-         for t in ("cheetah", "c-HopperStand", "c-FingerSpin", "c-BallInCup")]),
+         for t in ("cheetah", "c-HopperStand", "c-FingerSpin", "c-BallInCup", "c-WalkerWalk")]),
     "playground-mjx-protocol": (
         ["task (MJX, 3 seeds, K = 60, H = 8)", "per real step", "its planning rollouts alone",
          "ratio (target 1.3x)", "vs C floor of the same model steps", "compile"],
