@@ -320,7 +320,6 @@ def test_contact_free_envs_and_the_acrobot_stay_on_mjx_by_default(task):
     assert playground.has_contacts(acrobot.mj_model) and acrobot.cpu_physics == "mjx"
 
 
-
 # Stepped by the tests above already: CartpoleSwingup (the module's task), CheetahRun and
 # FingerSpin (C against MJX), BallInCup (its dm_control starts, stepped on C MuJoCo).
 STEPPED_ABOVE = {"CartpoleSwingup", "CheetahRun", "FingerSpin", "BallInCup"}
