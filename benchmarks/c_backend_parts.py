@@ -28,6 +28,7 @@ All parts are timed round-robin (``planner_step.interleaved``), so the machine's
 hits them alike; the ratios to ``pool`` and to ``floor_2t`` are printed and written.
 
     python benchmarks/c_backend_parts.py --env peg
+    python benchmarks/c_backend_parts.py --env playground:CheetahRun --particles 180  # 3 seeds x K
 """
 
 from __future__ import annotations
@@ -37,19 +38,24 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from task_step import PAPER  # noqa: E402  (the paper's K, H per task)
+from task_step import DMC, PAPER, PLAYGROUND  # noqa: E402  (the K, H per task)
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--env", default="peg", choices=sorted(PAPER), help="task")
-    p.add_argument("--particles", type=int, default=None, help="K [default: the paper's]")
-    p.add_argument("--horizon", type=int, default=None, help="H [default: the paper's]")
+    p.add_argument("--env", default="peg",
+                   help=f"task: {', '.join(sorted(PAPER))} or {PLAYGROUND}<Name>")
+    p.add_argument("--particles", type=int, default=None,
+                   help="K [default: the paper's; a Playground task's: the dmc panel's]")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="H [default: the paper's; a Playground task's: the dmc panel's]")
     p.add_argument("--repeats", type=int, default=20, help="timed calls per part (median)")
     p.add_argument("--out", default=None,
                    help="JSON output [default: results/benchmarks/c_backend_parts-ENV.json]")
     args = p.parse_args(argv)
+    if args.env not in PAPER and not args.env.startswith(PLAYGROUND):
+        p.error(f"unknown env {args.env}; valid: {', '.join(sorted(PAPER))}, {PLAYGROUND}<Name>")
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -57,13 +63,13 @@ def main(argv=None):
     from mpqjax.c_physics import model_fields
     from planner_step import c_floor_fn, interleaved, replay_floor_fn, write_json
 
-    K = args.particles or PAPER[args.env][0]
-    H = args.horizon or PAPER[args.env][1]
+    K = args.particles or PAPER.get(args.env, DMC)[0]
+    H = args.horizon or PAPER.get(args.env, DMC)[1]
     env = envs.make(args.env, physics="c")
     c = env._c
     m = env.nominal_model()
     fields = model_fields(m, env.c_fields)
-    s0 = env.reset(jax.random.PRNGKey(0), m)
+    s0 = jax.jit(env.reset)(jax.random.PRNGKey(0), m)  # arrays (Playground's has floats)
     acts = jax.random.uniform(jax.random.PRNGKey(1), (K, H, env.action_dim), minval=-1, maxval=1)
     # Every part simulates the same physics: the host inputs of this one planning batch, recorded
     # from a program traced while the callback is wrapped (the timed programs are traced after).

@@ -18,6 +18,11 @@ program once (reported as compile time), then times, median of --repeats:
 - ``mjx_floor`` (``one`` variant): the MJX physics of the planning alone, the same S x K x H
   rollouts from the training's own states on the biased model, --scan-steps times under one
   scan, without Q, MPPI's update or learning (``mjx_floor_fn``): an MJX task's "rollout alone".
+- ``q_floor`` (each variant, ``<variant>_q_floor_step_ms``): the planner's Q alone, Qhat (with
+  its observation function) at the S x K x (H + 1) planned states of one real step, with the
+  trained parameters, --scan-steps times under one scan (``q_floor_fn``): the part of the step
+  that eq. 10 asks for at every horizon step, whatever the physics. Physics floor plus Q floor
+  is what a step could cost with MPPI's update, the true-world step and the learning free.
 
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
@@ -72,6 +77,47 @@ def mjx_floor_fn(env, states, hparams, seeds, particles, horizon, steps):
     run = jax.jit(floor).lower(states.env_state, hparams.bias).compile()
     jax.block_until_ready(run(states.env_state, hparams.bias))  # warm
     return lambda: run(states.env_state, hparams.bias)
+
+
+def q_floor_fn(trainer, env, states, hparams, seeds, particles, horizon, steps):
+    """A zero-argument callable: ``steps`` times the Q evaluations one planning step makes,
+    ``trainer.q_fn`` (the observation, its normalisation, Qhat or the adaptive rule's estimate)
+    at ``seeds`` x ``particles`` x (``horizon`` + 1) states with random actions, under one
+    ``lax.scan``; no physics, no MPPI update, no learning. The states are each seed's training
+    state copied, every float made distinct by a traced zero, so XLA cannot observe a state
+    once for all its copies (the planner's states are all different)."""
+    import jax
+    import jax.numpy as jnp
+
+    q_params = jax.vmap(trainer.planner_q)(states)
+
+    def floor(q_params, obs_stats, env_state, bias, eps):
+        _, biased = env.make_models(env.nominal_model(), bias)
+
+        def copies(x):
+            x = jnp.broadcast_to(x, (particles, horizon + 1) + x.shape)
+            if jnp.issubdtype(x.dtype, jnp.floating):
+                x = x + eps * jnp.arange(x.size, dtype=x.dtype).reshape(x.shape)
+            return x
+
+        def per_seed(qp, stats, s, key):
+            q_fn = jax.vmap(jax.vmap(trainer.q_fn(qp, stats), (None, 0, 0)), (None, 0, 0))
+            a = jax.random.uniform(key, (particles, horizon + 1, env.action_dim),
+                                   minval=-1.0, maxval=1.0)
+            q = q_fn(biased, jax.tree.map(copies, s), a)
+            return sum(jnp.sum(x) for x in jax.tree.leaves(q))
+
+        def one(total, i):
+            keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(1), i), seeds)
+            return total + jnp.sum(jax.vmap(per_seed)(q_params, obs_stats, env_state,
+                                                      keys)), None
+
+        return jax.lax.scan(one, jnp.float32(0.0), jnp.arange(steps))[0]
+
+    args = (q_params, states.obs_stats, states.env_state, hparams.bias, jnp.float32(0.0))
+    run = jax.jit(floor).lower(*args).compile()
+    jax.block_until_ready(run(*args))  # warm
+    return lambda: run(*args)
 
 
 def main(argv=None):
@@ -141,7 +187,7 @@ def main(argv=None):
         for K in args.particles:
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
-                progs, evals, progs_state = {}, {}, {}
+                progs, evals, progs_state, q_floors = {}, {}, {}, {}
                 for name, (v_env, axis, wrap, rule) in variants.items():
                     cfg = train.TrainConfig(
                         mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
@@ -166,6 +212,8 @@ def main(argv=None):
                     state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
                     progs[name] = (lambda run=run, state=state: run(state, hp))
                     progs_state[name] = state
+                    q_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
+                                                             H, args.scan_steps)
                     if not args.no_validation:
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
                             k, q, jnp.float32(0.8), hp, starts))
@@ -180,7 +228,8 @@ def main(argv=None):
                 floor_call, pool = c_floor_fn(env, S * K, H * substeps, 2)
                 pools = [pool]
                 reps = max(1, args.scan_steps // 20)
-                calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)])
+                calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)],
+                             **q_floors)
                 val_calls = dict(evals)
                 if "c" in progs:  # and the floor of the very physics the c program steps
                     c_phys = variants["c"][0]._c
@@ -219,8 +268,17 @@ def main(argv=None):
                     row.update({f"{name}_step_ms": 1e3 * step_s,
                                 f"{name}_model_steps_per_s": S * K * H / step_s,
                                 f"{name}_step_over_floor": step_s / floor_step})
+                    q_step = medians[name + "_q_floor"] / args.scan_steps
+                    row[f"{name}_q_floor_step_ms"] = 1e3 * q_step
                     msg += (f" [{name}] step {1e3 * step_s:6.2f} ms ({step_s / floor_step:.2f}x "
-                            f"C floor), compile {row[name + '_compile_s']:4.1f} s")
+                            f"C floor; its Q alone {1e3 * q_step:.2f} ms), compile "
+                            f"{row[name + '_compile_s']:4.1f} s")
+                    physics = {"one": "mjx_floor_step_ms", "c": "c_replay_floor_step_ms"}
+                    if row.get(physics.get(name)):  # what the step adds to its physics and Q
+                        row[f"{name}_step_over_physics_plus_q"] = step_s / (
+                            row[physics[name]] / 1e3 + q_step)
+                        msg += (f", {row[name + '_step_over_physics_plus_q']:.2f}x its "
+                                f"physics + Q")
                     if name in val:
                         n_val = cfg.num_blocks + 1
                         model_steps = S * K * H * (cfg.total_steps + n_val * args.eval_episodes
