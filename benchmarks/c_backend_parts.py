@@ -21,6 +21,9 @@ program. Each part adds to the one before it, medians of --repeats:
 - ``rollout_in_scan``: the same batch R = 10 times inside one compiled ``lax.scan`` with the
   model an argument, per batch: how the training program calls it (one callback per planning
   step);
+- ``dispatch_in_scan``: JAX's host-call layer alone, a ``pure_callback`` with the batch's inputs
+  and outputs whose host function only returns ready arrays, R = 10 times inside one compiled
+  ``lax.scan``, per call: what ``rollout_in_scan`` pays besides the host function;
 - ``floor_2t``: the generic floor, ``mujoco.rollout`` of as many physics steps with random
   controls from ``qpos0`` on 2 threads (task_step's ``c_2t``).
 
@@ -114,11 +117,19 @@ def main(argv=None):
         lambda tot, a: (tot + jnp.sum(jax.vmap(lambda x: env.rollout(m_, s_, x)[1])(a)), None),
         0.0, a_)[0])
     calls["rollout_in_scan"] = lambda: in_scan(m, s0, acts_r)
+    outs = jax.eval_shape(cb, *cb_args)
+    ready = tuple(np.zeros(o.shape, o.dtype) for o in outs)
+    dispatch = jax.jit(lambda *a: jax.lax.scan(  # inputs changed per call: none is hoisted
+        lambda tot, i: (tot + sum(jnp.sum(x) for x in jax.pure_callback(
+            lambda *_: ready, outs, *[x + i for x in a])), None),
+        0.0, jnp.arange(R, dtype=jnp.float32))[0])
+    calls["dispatch_in_scan"] = lambda: dispatch(*cb_args)
     calls["floor_2t"], floor = c_floor_fn(env, K, H * c.substeps, 2)
     for call in calls.values():  # compile and warm up
         jax.block_until_ready(call())
     parts = {k: 1e3 * v for k, v in interleaved(calls, args.repeats).items()}
     parts["rollout_in_scan"] /= R
+    parts["dispatch_in_scan"] /= R
     floor.close()
     replay.close()
     ratios = {k: ms / parts["floor_2t"] for k, ms in parts.items() if k != "floor_2t"}
