@@ -203,8 +203,8 @@ PANELS["peg-screen"] = Panel(
 # read (cheetah run, cup catch, finger spin, hopper stand, walker walk; on a CPU they run on C
 # MuJoCo, the tasks' default there), one setting for all (b = -0.5: masses and inertia x 0.5;
 # K = 60; λ 1.0 -> 0.75; each env's own 1000-step episodes and rewards, validated every 20k
-# steps on 10 fixed starts), MPQ(λ) and both MPPI at H = 8 and MPPI alone at H = 32. The grid point of a
-# task's two programs is named after it, so --curves runs one task.
+# steps on 10 fixed starts), MPQ(λ) and both MPPI at H = 8 and MPPI alone at H = 32. The grid
+# point of a task's two programs is named after it, so --curves runs one task.
 DMC_TASKS = (
     ("CartpoleSwingup", "cartpole-swingup"), ("CartpoleSwingupSparse", "cartpole-swingup-sparse"),
     ("CartpoleBalance", "cartpole-balance"), ("CartpoleBalanceSparse", "cartpole-balance-sparse"),
