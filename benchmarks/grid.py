@@ -47,7 +47,8 @@ def main(argv=None):
         return 2
 
     import jax
-    from planner_step import c_floor_fn, interleaved, split_variants, write_json
+    from planner_step import (c_floor_fn, interleaved, split_variants, warm_until_learning,
+                               write_json)
     variants, _ = split_variants(jax, args.devices)
     axis, wrap = variants.get("split", variants["one"])
     import jax.numpy as jnp
@@ -75,10 +76,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         run = jax.jit(wrap(jax.vmap(steps))).lower(state, hp).compile()
         compile_s = time.perf_counter() - t0
-        state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
-        # timed from an episode's first step, the phase train_steps compiled for (the
-        # episode under way just runs on: the same cost per step)
-        state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
+        state = warm_until_learning(run, state, hp, cfg.batch_size)  # at an episode's start
         fn = jax.vmap(lambda k, q, h: trainer.evaluate(k, q, jnp.float32(0.8), h, starts))
         t0 = time.perf_counter()
         ev = jax.jit(wrap(fn)).lower(keys, state.q.params, hp).compile()

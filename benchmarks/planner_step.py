@@ -63,6 +63,25 @@ def write_json(path: str, data: dict) -> None:
     print(f"wrote {path}")
 
 
+def warm_until_learning(run, state, hparams, batch_size):
+    """Run the compiled training program ``run(state, hparams)`` (a scan of real steps, vmapped
+    over seeds) until every seed's buffer holds ``batch_size`` rows, and return that state: the
+    train step skips Qhat's update below a minibatch, so a program timed from an emptier buffer
+    would time steps without their Adam step. At least one run, which is also the warm-up.
+    Each run's state is put back at an episode's first step, the phase ``train_steps`` compiled
+    for (the episode under way just runs on: the same cost per step), and so is the one
+    returned, which the callers time from."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    while True:
+        state = jax.block_until_ready(run(state, hparams))
+        state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
+        if int(np.min(state.buffer.size)) >= batch_size:
+            return state
+
+
 def interleaved(calls, repeats):
     """Median seconds of each zero-argument callable, timed round-robin so that the machine's
     drifting load hits every variant alike (this CPU is shared: ratios, not absolutes)."""

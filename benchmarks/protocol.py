@@ -23,6 +23,17 @@ program once (reported as compile time), then times, median of --repeats:
   trained parameters, --scan-steps times under one scan (``q_floor_fn``): the part of the step
   that eq. 10 asks for at every horizon step, whatever the physics. Physics floor plus Q floor
   is what a step could cost with MPPI's update, the true-world step and the learning free.
+- ``learn_floor`` (``<variant>_learn_floor_step_ms``): the step's learning alone, the trainer's
+  own update (``updates_per_step`` Adam steps of Qhat on minibatches of the trained state's
+  buffer; with the adaptive λ the error network's too), chained --scan-steps times under one
+  scan (``learn_floor_fn``).
+- ``world_floor`` (``<variant>_world_floor_step_ms``): the true-world step alone, each seed's
+  state stepped by its env (``env.step`` on the true model and ``env.observe``, as the step
+  does) with random actions, chained --scan-steps times under one scan (``world_floor_fn``).
+  With C MuJoCo that is one host call per step, so its dispatch is in it (its physics, S steps,
+  is also in the replayed floor, a 1/(K H) share of it). The step over the sum of the four
+  floors (``<variant>_step_over_floors``) is what MPPI's sampling, weights and update, the
+  buffer, the episode bookkeeping and the program's own overheads add.
 
 From these it predicts the wall time of the default protocol (100k steps + 26 validations) and
 compares it with the floor for its model steps. Peak RSS of the process is reported at the end.
@@ -120,6 +131,67 @@ def q_floor_fn(trainer, env, states, hparams, seeds, particles, horizon, steps):
     return lambda: run(*args)
 
 
+def learn_floor_fn(trainer, states, hparams, steps):
+    """A zero-argument callable: ``steps`` times the learning one real step does, the
+    trainer's own ``_update_q`` (Qhat's Adam steps on minibatches of each seed's buffer and,
+    with the adaptive λ, the error network's), each update from the last one's parameters,
+    under one ``lax.scan``, vmapped over the seeds of ``states``; no planning, no physics."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    rows = int(np.min(states.buffer.size))
+    if rows < trainer.config.batch_size:  # the update would be skipped: a floor of nothing
+        raise ValueError(f"the buffer holds {rows} rows, fewer than a minibatch "
+                         f"({trainer.config.batch_size}): run the training program until it does")
+
+    def floor(states, hp):
+        def per_seed(st):
+            lam = trainer.lambda_at(st.step, hp)
+
+            def one(carry, k):
+                carry, loss, _ = trainer._update_q(k, carry, st.buffer, hp, lam, st.obs_stats)
+                return carry, loss
+
+            carry, losses = jax.lax.scan(one, (st.q, st.err), jax.random.split(st.key, steps))
+            return jnp.sum(losses) + sum(jnp.sum(x) for x in jax.tree.leaves(carry[0].params))
+
+        return jnp.sum(jax.vmap(per_seed)(states))
+
+    run = jax.jit(floor).lower(states, hparams).compile()
+    jax.block_until_ready(run(states, hparams))  # warm
+    return lambda: run(states, hparams)
+
+
+def world_floor_fn(env, states, hparams, steps):
+    """A zero-argument callable: ``steps`` true-world steps of each seed's training state
+    (``env.step`` on the true model with random actions in [-1, 1], then ``env.observe``, as
+    the training step does), chained under one ``lax.scan``, the seeds batched as the training
+    program batches them; every cost and observation consumed."""
+    import jax
+    import jax.numpy as jnp
+
+    seeds = jax.tree.leaves(states.env_state)[0].shape[0]
+
+    def floor(env_state, bias):
+        true, _ = env.make_models(env.nominal_model(), bias)
+
+        def one(carry, i):
+            s, total = carry
+            a = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(2), i),
+                                   (seeds, env.action_dim), minval=-1.0, maxval=1.0)
+            s, cost = jax.vmap(lambda x, u: env.step(true, x, u))(s, a)
+            obs = jax.vmap(lambda x: env.observe(true, x))(s)
+            return (s, total + jnp.sum(cost) + jnp.sum(obs)), None
+
+        return jax.lax.scan(one, (env_state, jnp.float32(0.0)), jnp.arange(steps))[0][1]
+
+    args = (states.env_state, hparams.bias)
+    run = jax.jit(floor).lower(*args).compile()
+    jax.block_until_ready(run(*args))  # warm
+    return lambda: run(*args)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -159,7 +231,7 @@ def main(argv=None):
 
     import jax
     from planner_step import (c_floor_fn, interleaved, replay_floor_fn, split_variants,
-                               write_json)
+                               warm_until_learning, write_json)
     import jax.numpy as jnp
     from mpqjax import evaluate, mppi, train
 
@@ -206,14 +278,16 @@ def main(argv=None):
                     t0 = time.perf_counter()
                     run = jax.jit(wrap(jax.vmap(steps, (0, None)))).lower(state, hp).compile()
                     row[f"{name}_compile_s"] = time.perf_counter() - t0
-                    state = jax.block_until_ready(run(state, hp))  # warm-up, fills the buffer
-                    # timed from an episode's first step, the phase train_steps compiled for (the
-                    # episode under way just runs on: the same cost per step)
-                    state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
+                    # at an episode's first step, every buffer holding a minibatch
+                    state = warm_until_learning(run, state, hp, cfg.batch_size)
                     progs[name] = (lambda run=run, state=state: run(state, hp))
                     progs_state[name] = state
                     q_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
                                                              H, args.scan_steps)
+                    q_floors[name + "_learn_floor"] = learn_floor_fn(trainer, state, hp,
+                                                                     args.scan_steps)
+                    q_floors[name + "_world_floor"] = world_floor_fn(v_env, state, hp,
+                                                                     args.scan_steps)
                     if not args.no_validation:
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
                             k, q, jnp.float32(0.8), hp, starts))
@@ -270,6 +344,10 @@ def main(argv=None):
                                 f"{name}_step_over_floor": step_s / floor_step})
                     q_step = medians[name + "_q_floor"] / args.scan_steps
                     row[f"{name}_q_floor_step_ms"] = 1e3 * q_step
+                    learn_step = medians[name + "_learn_floor"] / args.scan_steps
+                    world_step = medians[name + "_world_floor"] / args.scan_steps
+                    row.update({f"{name}_learn_floor_step_ms": 1e3 * learn_step,
+                                f"{name}_world_floor_step_ms": 1e3 * world_step})
                     msg += (f" [{name}] step {1e3 * step_s:6.2f} ms ({step_s / floor_step:.2f}x "
                             f"C floor; its Q alone {1e3 * q_step:.2f} ms), compile "
                             f"{row[name + '_compile_s']:4.1f} s")
@@ -277,8 +355,12 @@ def main(argv=None):
                     if row.get(physics.get(name)):  # what the step adds to its physics and Q
                         row[f"{name}_step_over_physics_plus_q"] = step_s / (
                             row[physics[name]] / 1e3 + q_step)
+                        floors = row[physics[name]] / 1e3 + q_step + learn_step + world_step
+                        row[f"{name}_step_over_floors"] = step_s / floors
                         msg += (f", {row[name + '_step_over_physics_plus_q']:.2f}x its "
-                                f"physics + Q")
+                                f"physics + Q, {row[name + '_step_over_floors']:.2f}x its "
+                                f"physics + Q + learning ({1e3 * learn_step:.2f} ms) + "
+                                f"true-world step ({1e3 * world_step:.2f} ms)")
                     if name in val:
                         n_val = cfg.num_blocks + 1
                         model_steps = S * K * H * (cfg.total_steps + n_val * args.eval_episodes
