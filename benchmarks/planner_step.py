@@ -64,22 +64,28 @@ def write_json(path: str, data: dict) -> None:
 
 
 def warm_until_learning(run, state, hparams, batch_size):
-    """Run the compiled training program ``run(state, hparams)`` (a scan of real steps, vmapped
-    over seeds) until every seed's buffer holds ``batch_size`` rows, and return that state: the
-    train step skips Qhat's update below a minibatch, so a program timed from an emptier buffer
-    would time steps without their Adam step. At least one run, which is also the warm-up.
-    Each run's state is put back at an episode's first step, the phase ``train_steps`` compiled
-    for (the episode under way just runs on: the same cost per step), and so is the one
-    returned, which the callers time from."""
+    """The state to time the compiled training program ``run(state, hparams)`` (a scan of real
+    steps, vmapped over seeds) from: its first run's (the warm-up), put back at an episode's
+    first step, the phase ``train_steps`` compiled for (the episode under way just runs on: the
+    same cost per step), with the learning state (buffer, Qhat, the error network, the
+    observation statistics) of as many further runs as every seed's buffer needs to hold
+    ``batch_size`` rows. The train step skips Qhat's update below a minibatch, so a program
+    timed from an emptier buffer would time steps without their Adam step; the env's states
+    stay those of one episode's first steps, as in training (peg's episodes are 75 steps: a
+    run of 90 would time an arm held in the hole past its episode's end)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    while True:
-        state = jax.block_until_ready(run(state, hparams))
-        state = state._replace(episode_step=jnp.zeros_like(state.episode_step))
-        if int(np.min(state.buffer.size)) >= batch_size:
-            return state
+    def again(st):
+        st = jax.block_until_ready(run(st, hparams))
+        return st._replace(episode_step=jnp.zeros_like(st.episode_step))
+
+    first = state = again(state)
+    while int(np.min(state.buffer.size)) < batch_size:
+        state = again(state)
+    return first._replace(buffer=state.buffer, q=state.q, err=state.err,
+                          obs_stats=state.obs_stats)
 
 
 def interleaved(calls, repeats):

@@ -10,7 +10,8 @@ program once (reported as compile time), then times, median of --repeats:
 - ``validation_s``: one validation of --eval-episodes episodes x 100 steps for all seeds;
 - ``floor``: C MuJoCo ``mujoco.rollout`` (2 threads) of the same number of model steps (random
   controls from ``qpos0``), timed round-robin with the training program;
-- ``replay_floor`` (``c`` variant): ``mujoco.rollout`` (2 threads) replaying every physics call
+- ``replay_floor`` (``c`` variant; ``c_adaptive`` has its own, of its training program):
+  ``mujoco.rollout`` (2 threads) replaying every physics call
   the timed program and validation make, with their own states and controls
   (``planner_step.replay_floor_fn``): the floor of the same physics steps to the letter. On
   peg the two differ: the planner's states touch the hole and its walls, where C MuJoCo's solver
@@ -312,6 +313,11 @@ def main(argv=None):
                     if "c" in evals:
                         val_calls["replay_floor"], pool = replay_floor_fn(c_phys, evals["c"])
                         pools.append(pool)
+                if "c_adaptive" in progs:  # its own states: the rule's actions are not the
+                    # schedule's, and on peg the states decide what the solver pays
+                    calls["adaptive_replay_floor"], pool = replay_floor_fn(
+                        variants["c_adaptive"][0]._c, progs["c_adaptive"])
+                    pools.append(pool)
                 if "one" in progs:  # and the MJX physics of the planning alone (the same
                     # S x K x H rollouts from the training's own states, no Q, no learning)
                     calls["mjx_floor"] = mjx_floor_fn(variants["one"][0], progs_state["one"],
@@ -332,6 +338,11 @@ def main(argv=None):
                     row.update(c_replay_floor_step_ms=1e3 * replay_step,
                                c_step_over_replay_floor=medians["c"] / args.scan_steps
                                / replay_step)
+                if "adaptive_replay_floor" in medians:
+                    replay_step = medians["adaptive_replay_floor"] / args.scan_steps
+                    row.update(c_adaptive_replay_floor_step_ms=1e3 * replay_step,
+                               c_adaptive_step_over_replay_floor=medians["c_adaptive"]
+                               / args.scan_steps / replay_step)
                 for name in variants:  # what the adaptive λ costs over the schedule
                     base = name.rsplit("_adaptive", 1)[0]
                     if name.endswith("_adaptive") and base in medians:
@@ -351,7 +362,8 @@ def main(argv=None):
                     msg += (f" [{name}] step {1e3 * step_s:6.2f} ms ({step_s / floor_step:.2f}x "
                             f"C floor; its Q alone {1e3 * q_step:.2f} ms), compile "
                             f"{row[name + '_compile_s']:4.1f} s")
-                    physics = {"one": "mjx_floor_step_ms", "c": "c_replay_floor_step_ms"}
+                    physics = {"one": "mjx_floor_step_ms", "c": "c_replay_floor_step_ms",
+                               "c_adaptive": "c_adaptive_replay_floor_step_ms"}
                     if row.get(physics.get(name)):  # what the step adds to its physics and Q
                         row[f"{name}_step_over_physics_plus_q"] = step_s / (
                             row[physics[name]] / 1e3 + q_step)
@@ -377,6 +389,9 @@ def main(argv=None):
                     if name == "one" and "mjx_floor_step_ms" in row:
                         msg += (f"; against its MJX planning rollouts alone: step "
                                 f"{row['one_step_over_mjx_floor']:.2f}x")
+                    if name == "c_adaptive" and "c_adaptive_replay_floor_step_ms" in row:
+                        msg += (f"; against its replayed physics: step "
+                                f"{row['c_adaptive_step_over_replay_floor']:.2f}x")
                     if name == "c" and "c_replay_floor_step_ms" in row:
                         msg += (f"; against the replayed physics: step "
                                 f"{row['c_step_over_replay_floor']:.2f}x")

@@ -164,14 +164,16 @@ BENCH_ROWS = {
             "{one_step_over_mjx_floor:.2f}x", "{one_step_over_floor:.2f}x",
             "{one_compile_s:.1f} s"])
          for t in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]),
-    "playground-q-floor": (
+    "playground-floors": (
         ["task (3 seeds, K = 60, H = 8)", "per real step", "its physics alone", "its Q alone",
-         "physics + Q over physics", "step over physics (target 1.3x)", "step over physics + Q"],
+         "its learning alone", "its true-world step alone", "step over physics (target 1.3x)",
+         "step over physics + Q", "step over all four"],
         [(f"results/benchmarks/protocol-playground-{t}.json", 0, [
             "{env} (" + tag + ")", "{%s_step_ms:.2f} ms" % v, "{%s:.2f} ms" % phys,
-            "{%s_q_floor_step_ms:.2f} ms" % v,
-            "{1 + %s_q_floor_step_ms / %s:.2f}x" % (v, phys),
-            "{%s_step_ms / %s:.2f}x" % (v, phys), "{%s_step_over_physics_plus_q:.2f}x" % v])
+            "{%s_q_floor_step_ms:.2f} ms" % v, "{%s_learn_floor_step_ms:.2f} ms" % v,
+            "{%s_world_floor_step_ms:.2f} ms" % v,
+            "{%s_step_ms / %s:.2f}x" % (v, phys), "{%s_step_over_physics_plus_q:.2f}x" % v,
+            "{%s_step_over_floors:.2f}x" % v])
          for t, tag, v, phys in [
              ("c-CheetahRun", "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
              ("mjx-" + n, "MJX", "one", "mjx_floor_step_ms")

@@ -28,20 +28,26 @@ def trained(cartpole):
     trainer, hp = train.make_train(cartpole, cfg), train.make_hparams()
     state = jax.jit(jax.vmap(trainer.init, (0, None)))(
         jax.random.split(jax.random.PRNGKey(0), S), hp)
-    calls = []
+    outs = []
     run = jax.jit(jax.vmap(lambda st, h: trainer.train_steps(st, h, 2)[0], (0, None)))
-    state = warm_until_learning(lambda *a: calls.append(1) or run(*a), state, hp,
+    state = warm_until_learning(lambda *a: outs.append(run(*a)) or outs[-1], state, hp,
                                 cfg.batch_size)
-    return trainer, hp, state, len(calls)
+    return trainer, hp, state, outs
 
 
 def test_warm_up_runs_until_every_buffer_holds_a_minibatch(trained):
     """2 real steps per call and a minibatch of 4: the first step stores no target (it has no
     successor yet), so 5 steps = 3 calls are needed; 2 calls would leave 3 rows and time steps
-    that skip their Adam step."""
-    _, _, state, calls = trained
-    assert calls == 3
+    that skip their Adam step. The env's state is the first call's (an episode's first steps,
+    as training sees them), the learning state the last call's, the phase an episode start."""
+    _, _, state, outs = trained
+    assert len(outs) == 3
     np.testing.assert_array_equal(np.asarray(state.buffer.size), [5, 5])
+    same = lambda a, b: jax.tree.map(np.testing.assert_array_equal, a, b)
+    same(state.env_state, outs[0].env_state)
+    same(state.buffer, outs[-1].buffer)
+    same(state.q.params, outs[-1].q.params)
+    np.testing.assert_array_equal(np.asarray(state.episode_step), [0, 0])
 
 
 def test_learn_floor_is_the_trainers_update_chained(trained):
