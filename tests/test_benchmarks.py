@@ -98,20 +98,15 @@ def test_world_floor_steps_each_seed_in_the_true_world(cartpole, trained):
     np.testing.assert_allclose(total, expected, rtol=1e-5)
 
 
-def test_q_floor_evaluates_q_once_at_every_planned_state(cartpole):
+def test_q_floor_evaluates_q_once_at_every_planned_state(cartpole, trained):
     """protocol.py's q_floor sums Qhat over S x K x (H + 1) states per step with the trained
     parameters: the same sum as the trainer's own q_fn called once per (seed, particle, horizon
     step), so the floor neither skips nor folds an evaluation (its traced zero leaves the states
     as they are)."""
     from protocol import q_floor_fn
 
-    S, K, H, steps = 2, 3, 2, 2
-    cfg = train.TrainConfig(mppi=mppi.MPPIConfig(horizon=H, num_particles=K), buffer_size=8,
-                            batch_size=4, total_steps=8, eval_every=4, eval_episodes=1,
-                            episode_length=4)
-    trainer, hp = train.make_train(cartpole, cfg), train.make_hparams()
-    state = jax.jit(jax.vmap(trainer.init, (0, None)))(
-        jax.random.split(jax.random.PRNGKey(0), S), hp)
+    trainer, hp, state, _ = trained
+    steps = 2
     total = float(q_floor_fn(trainer, cartpole, state, hp, S, K, H, steps)())
     _, biased = cartpole.make_models(cartpole.nominal_model(), hp.bias)
     values = []
