@@ -72,7 +72,7 @@ def warm_until_learning(run, state, hparams, batch_size):
     ``batch_size`` rows. The train step skips Qhat's update below a minibatch, so a program
     timed from an emptier buffer would time steps without their Adam step; the env's states
     stay those of one episode's first steps, as in training (peg's episodes are 75 steps: a
-    run of 90 would time an arm held in the hole past its episode's end)."""
+    run of 90 would time states past its episode's end, which training never visits)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
