@@ -260,7 +260,7 @@ def main(argv=None):
         for K in args.particles:
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
-                progs, evals, progs_state, q_floors = {}, {}, {}, {}
+                progs, evals, progs_state, part_floors = {}, {}, {}, {}
                 for name, (v_env, axis, wrap, rule) in variants.items():
                     cfg = train.TrainConfig(
                         mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
@@ -283,12 +283,12 @@ def main(argv=None):
                     state = warm_until_learning(run, state, hp, cfg.batch_size)
                     progs[name] = (lambda run=run, state=state: run(state, hp))
                     progs_state[name] = state
-                    q_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
-                                                             H, args.scan_steps)
-                    q_floors[name + "_learn_floor"] = learn_floor_fn(trainer, state, hp,
-                                                                     args.scan_steps)
-                    q_floors[name + "_world_floor"] = world_floor_fn(v_env, state, hp,
-                                                                     args.scan_steps)
+                    part_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
+                                                                H, args.scan_steps)
+                    part_floors[name + "_learn_floor"] = learn_floor_fn(trainer, state, hp,
+                                                                        args.scan_steps)
+                    part_floors[name + "_world_floor"] = world_floor_fn(v_env, state, hp,
+                                                                        args.scan_steps)
                     if not args.no_validation:
                         fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
                             k, q, jnp.float32(0.8), hp, starts))
@@ -304,7 +304,7 @@ def main(argv=None):
                 pools = [pool]
                 reps = max(1, args.scan_steps // 20)
                 calls = dict(progs, floor=lambda: [floor_call() for _ in range(reps)],
-                             **q_floors)
+                             **part_floors)
                 val_calls = dict(evals)
                 if "c" in progs:  # and the floor of the very physics the c program steps
                     c_phys = variants["c"][0]._c
