@@ -127,13 +127,17 @@ BENCH["playground-protocol"] = (("results/benchmarks/protocol-playground-cheetah
 ])
 
 
-def _adaptive_cost(variant: str) -> list:
-    """benchmarks/protocol.py --lambda-rules schedule adaptive: the two λ rules' training step."""
+def _adaptive_cost(variant: str, replay: bool = False) -> list:
+    """benchmarks/protocol.py --lambda-rules schedule adaptive: the two λ rules' training step
+    (replay: also each program's step over its own replayed C physics)."""
     v = variant
+    over_replay = [("step / its replayed physics (schedule / adaptive)",
+                    "{%s_step_over_replay_floor:.2f}x / {%s_adaptive_step_over_replay_floor:.2f}x"
+                    % (v, v))] if replay else []
     return [("seeds", "{seeds}"), ("K x H", "{particles} x {horizon}"),
             ("step, schedule (E = 1)", "{%s_step_ms:.2f} ms" % v),
             ("step, adaptive (E = 5)", "{%s_adaptive_step_ms:.2f} ms" % v),
-            ("ratio", "{%s_adaptive_over_schedule:.2f}x" % v),
+            ("ratio", "{%s_adaptive_over_schedule:.2f}x" % v), *over_replay,
             ("validation (schedule / adaptive)",
              "{%s_validation_s:.1f} / {%s_adaptive_validation_s:.1f} s" % (v, v)),
             ("compile (schedule / adaptive)",
@@ -142,7 +146,8 @@ def _adaptive_cost(variant: str) -> list:
 
 BENCH["adaptive-cartpole"] = (("results/benchmarks/protocol-cartpole-adaptive.json",),
                               _adaptive_cost("one"))
-BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",), _adaptive_cost("c"))
+BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",),
+                         _adaptive_cost("c", replay=True))
 # Benchmark tables whose rows come from different files (a row each): the header, then per row
 # (JSON file, index into its "rows" or None for the file's own fields, the row's cells); a
 # row's names are the file's top-level fields and then the row's
