@@ -435,10 +435,7 @@ def _open(program, args, sub, out, bar, no_progress):
     if step is not None:
         session = runner.resume_run(sub, devices=args.devices, no_progress=no_progress,
                                     step=step, **common)
-        done = session.prog["mpq_history"]
-        if done:
-            n_traj = session.args.seeds * len(session.grid)
-            bar.update(progress.model_steps_mpq_block(session.args, n_traj) * (len(done) - 1) / 1e6)
+        bar.update(progress.model_steps_done(session.args, session.grid, session.prog) / 1e6)
         return session
     if os.path.isdir(sub):  # started but nothing saved: begin it again
         if cluster.is_main():

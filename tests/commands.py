@@ -37,10 +37,11 @@ def env(run_emitters=False):
     return e
 
 
-# a tiny run with many checkpoints (every 4 of 40 steps), two seeds, C physics
+# a tiny run with many checkpoints (one per MPPI baseline, then every 4 of 40 steps), two
+# seeds, C physics
 FLAGS = ["--steps", "40", "--eval-every", "4", "--seeds", "2", "--eval-episodes", "2",
          "--horizon", "4", "--particles", "8", "--episode-length", "10", "--batch-size", "4",
-         "--methods", "mpq,mppi-true", "--physics", "c", "--no-progress"]
+         "--methods", "mpq,mppi-true,mppi-biased", "--physics", "c", "--no-progress"]
 
 
 def run(*args, timeout=600):

@@ -12,6 +12,7 @@ import textwrap
 
 import pytest
 
+from mpqjax import checkpoint
 import commands
 from commands import RUN
 from commands import FLAGS
@@ -80,7 +81,22 @@ def test_out_of_memory_in_xla(tmp_path):
     assert r.returncode == 1
     line = _one_line(r)
     assert "out of memory" in line and "RESOURCE_EXHAUSTED" in line
-    assert "last good checkpoint (1)" in line and "--resume" in line  # the baselines' checkpoint
+    assert "last good checkpoint (2)" in line and "--resume" in line  # one per baseline
+
+
+def test_a_finished_baseline_is_kept(reference_run, tmp_path):
+    """Each MPPI baseline is checkpointed as it ends: a run whose second checkpoint cannot be
+    written keeps the first, MPPI with the true model alone, and resumed from it ends exactly
+    as the uninterrupted run (the biased baseline then runs in a process of its own)."""
+    r, out = _run_with(tmp_path, "mpqjax.checkpoint", "save",
+                       'OSError(28, "No space left on device")', after=1)
+    assert r.returncode == 1
+    assert "last good checkpoint (1)" in _one_line(r)
+    meta = checkpoint.restore_metadata(str(out / "checkpoints"), 1)
+    assert list(meta["prog"]["methods"]) == ["mppi-true"]
+    r = commands.run("--resume", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert commands.results(str(out)) == reference_run
 
 
 def test_disk_full_while_writing_results(tmp_path):

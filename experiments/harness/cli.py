@@ -127,8 +127,9 @@ def add_session_arguments(p: argparse.ArgumentParser, what: str = "run", resume:
     if resume:
         p.add_argument("--resume", metavar="DIR", default=None,
                        help=f"continue the interrupted {what} in DIR from its last good checkpoint "
-                            "(taken at every validation; each is verified against its digest), "
-                            "with its own settings; no other flags but --no-progress and --devices")
+                            "(taken after each MPPI baseline and at every validation; each is "
+                            "verified against its digest), with its own settings; no other flags "
+                            "but --no-progress and --devices")
     p.add_argument("--devices", type=int, default=None,
                    help="devices to split each planning step's particles over (results agree "
                         "to float rounding for any count). On a CPU each core becomes a JAX device. "

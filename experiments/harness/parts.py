@@ -14,10 +14,10 @@ seeds (a smaller batch may round differently on some CPUs). Their merge concaten
 per-seed rows and recomputes every method's summary (mean ± s.e. over all the seeds) from them.
 
 Every MPQ(λ) curve comes unchanged from the one part that ran it. The baselines are the same
-computation in every part (the same seeds and validation starts; one program over the baselines
-and seeds, so the same batch where the parts have the same baselines), so the merged figure takes
-them from the first part that has them and records every part's final baseline means beside
-them: on another CPU, or beside other baselines, they can differ by float rounding.
+computation in every part (the same seeds and validation starts; each baseline one call over
+the seeds, so the same batch in parts by curves, whichever other baselines they have), so the
+merged figure takes them from the first part that has them and records every part's final
+baseline means beside them: on another CPU they can differ by float rounding.
 """
 
 from __future__ import annotations

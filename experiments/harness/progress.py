@@ -106,6 +106,19 @@ def model_steps_total(args, grid) -> float:
     return total + model_steps_validation(args, n_base * args.seeds)
 
 
+def model_steps_done(args, grid, prog) -> float:
+    """Model steps of what a checkpoint's progress record ``prog`` holds as done: the finished
+    baselines and MPQ(λ)'s validations (the first at step 0, each later one with its block)."""
+    n_base = sum(k in prog["methods"] for k, _ in baseline_specs(args.methods, grid))
+    done = model_steps_validation(args, n_base * args.seeds)
+    history = prog["mpq_history"]
+    if history:
+        n_traj = args.seeds * len(grid)
+        done += (model_steps_validation(args, n_traj)
+                 + model_steps_mpq_block(args, n_traj) * (len(history) - 1))
+    return done
+
+
 def mpq_rows(prog):
     S = prog["config"]["seeds"]
     seeds = range(prog["config"]["seed"], prog["config"]["seed"] + S)

@@ -296,8 +296,7 @@ def run_methods(session: Session) -> None:
     baselines = [(k, b) for k, b in baseline_specs(args.methods, session.grid)
                  if k not in prog["methods"]]
     if baselines:
-        prog["methods"].update(run_mppi(session, baselines))
-        save_progress(session)
+        run_mppi(session, baselines)  # checkpoints after each
     mpq_done = all(mpq_key(p) in prog["methods"] for p in session.grid)
     if "mpq" in args.methods and not mpq_done:
         prog["methods"].update(run_mpq(session))
@@ -318,59 +317,66 @@ def per_row(starts, rows):
 
 
 # ------------------------------------------------------------------------- MPPI baselines
-def run_mppi(session: Session, baselines):
-    """The MPPI baselines as one program: the planner without Q, vmapped over the planner's bias
-    factor (0 = the true model) and the seeds. They do not learn: one validation each."""
+def run_mppi(session: Session, baselines) -> None:
+    """The MPPI baselines, one after another through one compiled program (the planner without
+    Q, vmapped over the seeds; the planner's bias factor traced, 0 = the true model), each
+    recorded in ``session.prog`` and checkpointed as it ends: they do not learn, one validation
+    each, and a long one (C physics at a long horizon: hours on this CPU) interrupted loses only
+    the baseline it was in. Row i of a call is seed i: the batch is the seeds x validation
+    episodes x particles, the same for every baseline, whichever others the run has."""
 
     s, args, prog = session, session.args, session.prog
     pl, pr = s.place, s.program
     base = train.make_train(s.env, dataclasses.replace(pr.cfg, use_q=False))
     hp = hparams(args, s.env, s.grid[0])
-    M, S = len(baselines), len(pr.seeds)
-    # one row per (baseline, seed): row i = (baseline i // S, seed i % S)
-    biases = jnp.repeat(jnp.asarray([b for _, b in baselines], jnp.float32), S)
-    hp_b = jax.vmap(lambda b: hp._replace(bias=b))(biases)
+    S = len(pr.seeds)
     ones = jnp.ones((), jnp.float32)
 
     def fn(keys, hps, starts):
         return jax.vmap(lambda k, h, st: base.evaluate(k, None, ones, h, st))(
             keys, hps, per_row(starts, keys))
 
-    seed_keys = pr.keys[:S]
-    eval_keys = jnp.tile(jax.vmap(lambda k: jax.random.fold_in(k, 7))(seed_keys), (M, 1))
-    inputs = (pl.put(eval_keys, True), pl.put(hp_b, True), pl.put(pr.starts, False))
-    t0 = time.perf_counter()
-    compiled = jax.jit(pl.split(fn, (True, True, False))).lower(*inputs).compile()
-    prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    result = pl.get(jax.block_until_ready(compiled(*inputs)), M * S)
-    result = jax.tree.map(lambda x: np.asarray(x).reshape(M, S, *np.shape(x)[1:]), result)
-    prog["timing"]["mppi_run_s"] = time.perf_counter() - t0  # [M, S, E]
-    s.display.units(model_steps_validation(args, M * S))
-    rewards, successes = np.asarray(result.reward), np.asarray(result.success, np.float64)
-    ess = np.asarray(result.ess, np.float64).mean(axis=-1)  # [M, S]
+    def hps(b):  # the bias is an input: one compile serves every baseline
+        return pl.put(jax.vmap(lambda x: hp._replace(bias=x))(jnp.full((S,), b, jnp.float32)),
+                      True)
+
+    keys = pl.put(jax.vmap(lambda k: jax.random.fold_in(k, 7))(pr.keys[:S]), True)
+    starts = pl.put(pr.starts, False)
+    compiled = None
     has_success = s.env.success_steps is not None
-    out = {}
-    for mi, (m, b) in enumerate(baselines):
-        per_seed = [float(r) for r in rewards[mi].mean(axis=-1)]
-        per_seed_s = [float(r) for r in successes[mi].mean(axis=-1)]
+    for m, b in baselines:
+        if compiled is None:
+            t0 = time.perf_counter()
+            compiled = jax.jit(pl.split(fn, (True, True, False))).lower(
+                keys, hps(b), starts).compile()
+            prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = pl.get(jax.block_until_ready(compiled(keys, hps(b), starts)), S)  # [S, E]
+        prog["timing"]["mppi_run_s"] = (prog["timing"].get("mppi_run_s", 0.0)
+                                        + time.perf_counter() - t0)
+        s.display.units(model_steps_validation(args, S))
+        rewards = np.asarray(result.reward)
+        successes = np.asarray(result.success, np.float64)
+        ess = np.asarray(result.ess, np.float64).mean(axis=-1)  # [S]
+        per_seed = [float(r) for r in rewards.mean(axis=-1)]
+        per_seed_s = [float(r) for r in successes.mean(axis=-1)]
         label = baseline_label(m, b)
-        out[m] = report.summarize(label, [[r] for r in per_seed], [0],
-                                  [[r] for r in per_seed_s] if has_success else None,
-                                  planner_bias=float(b),
-                                  note="no learning: validated once per seed, drawn as a dashed line")
+        prog["methods"][m] = report.summarize(
+            label, [[r] for r in per_seed], [0], [[r] for r in per_seed_s] if has_success else None,
+            planner_bias=float(b),
+            note="no learning: validated once per seed, drawn as a dashed line")
         if not s.display.no_progress and s.display.show_bars:
-            extra = (f", success rate {report.fmt(out[m]['success_final_mean'], out[m]['success_final_se']).strip()}"
-                     if has_success else "")
-            print(f"{label}: validation reward "
-                  f"{report.fmt(out[m]['final_mean'], out[m]['final_se']).strip()}{extra}", flush=True)
+            done = prog["methods"][m]
+            fmt = lambda k: report.fmt(done[f"{k}_mean"], done[f"{k}_se"]).strip()
+            extra = f", success rate {fmt('success_final')}" if has_success else ""
+            print(f"{label}: validation reward {fmt('final')}{extra}", flush=True)
         for si, seed in enumerate(pr.seeds):
             row = {"method": m, "seed": seed, "env_step": 0, "reward": per_seed[si], "lambda": 1.0,
-                   "val_ess": float(ess[mi, si])}
+                   "val_ess": float(ess[si])}
             if has_success:
                 row["success_rate"] = per_seed_s[si]
             prog["rows"].append(row)
-    return out
+        save_progress(session)
 
 
 # ------------------------------------------------------------------------- MPQ(lambda)
