@@ -345,13 +345,13 @@ def run_mppi(session: Session, baselines) -> None:
     compiled = None
     has_success = s.env.success_steps is not None
     for m, b in baselines:
+        inputs = (keys, hps(b), starts)
         if compiled is None:
             t0 = time.perf_counter()
-            compiled = jax.jit(pl.split(fn, (True, True, False))).lower(
-                keys, hps(b), starts).compile()
+            compiled = jax.jit(pl.split(fn, (True, True, False))).lower(*inputs).compile()
             prog["timing"]["mppi_compile_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        result = pl.get(jax.block_until_ready(compiled(keys, hps(b), starts)), S)  # [S, E]
+        result = pl.get(jax.block_until_ready(compiled(*inputs)), S)  # [S, E]
         prog["timing"]["mppi_run_s"] = (prog["timing"].get("mppi_run_s", 0.0)
                                         + time.perf_counter() - t0)
         s.display.units(model_steps_validation(args, S))
