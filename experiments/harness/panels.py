@@ -187,6 +187,22 @@ PEG_WEIGHTS = (
     ("authors-normobs", dict(env="peg", normalize_obs=True),
      "the authors' task, Q's input normalised by running mean and std"),
 )
+# The same rule on the authors' peg task (K = 100, H = 20, b = -1: the planner's target at its
+# noisy reading): the task's decay (λF 0.85), the hand-picked decays the issue names (λF 0.5,
+# 0.75, 0.95) and Fig. 2a's best fixed λ (0.5). Meant for the screening size (--scale 0.16,
+# 12k steps, with --set eval_every=6000), where every decay reaches its λF at the end, to pick
+# the best hand-picked decay for the seeds after.
+PEG_ADAPTIVE = GridPoint("adaptive λ", 1.0, 1.0, -1.0)
+PANELS["adaptive-lambda-peg"] = Panel(
+    "adaptive-lambda-peg", "beyond the paper (sec. 6)", "O2",
+    "the same untuned state-adaptive λ is at or above the best hand-picked decay on the authors' "
+    "peg task, and faster early than a fixed λ",
+    "peg",
+    (Program("k100-h20", dict(env="peg"),
+             tuple(decay(f, bias=-1.0) for f in (0.85, 0.5, 0.75, 0.95)) + (fixed(0.5, -1.0),)),
+     Program("k100-h20-adaptive", dict(env="peg", lambda_rule="adaptive"), (PEG_ADAPTIVE,),
+             methods=("mpq",))))
+
 PANELS["peg-screen"] = Panel(
     "peg-screen", "Fig. 3c, 3d (screening)", "O3",
     "which of the earlier peg task's choices (scoring against the reading, the planner's walls at "
