@@ -311,12 +311,12 @@ def program_args(panel, program, spec, devices, no_progress):
     sets = spec.get("set", {})
     for k, v in sets.items():
         setattr(args, k, v)
-    cli.resolve(args, env, list(program.grid))
+    cli.fill_defaults(args, env)  # scaled before the checks: the scaled steps must divide
     if "steps" not in sets:
         args.steps = panels.scaled_steps(args.steps, args.eval_every, spec["scale"])
     if "ppo_steps" not in sets:
         args.ppo_steps = panels.scaled_steps(args.ppo_steps, args.ppo_eval_every, spec["scale"])
-    cli.resolve(args, env, list(program.grid))
+    cli.check_resolved(args, env, list(program.grid))
     return config.freeze(args)
 
 

@@ -41,6 +41,22 @@ def test_every_panel_builds_and_passes_the_input_checks(name, scale):
             assert 0.0 <= point.lambda_final <= point.lambda_0 <= 1.0
 
 
+def test_a_set_validation_interval_is_checked_against_the_scaled_steps():
+    """--scale 0.16 of peg's 75k steps with --set eval_every=6000 is 12k steps validated every
+    6k: the interval must divide the scaled steps, not the paper's (75000 % 6000 != 0)."""
+    import figures
+    from harness.errors import UsageError
+    panel = panels.PANELS["adaptive-lambda-peg"]
+    for program in panel.programs:
+        spec = {"name": panel.name, "scale": 0.16, "seeds": 1, "ppo": False,
+                "set": {"eval_every": 6000}}
+        args = figures.program_args(panel, program, spec, None, True)
+        assert (args.steps, args.eval_every) == (12_000, 6000)
+    spec["set"] = {"steps": 12_000, "eval_every": 5000}  # a given step count is checked as given
+    with pytest.raises(UsageError, match=r"--eval-every \(5000\) must divide --steps \(12000\)"):
+        figures.program_args(panel, panel.programs[0], spec, None, True)
+
+
 @pytest.mark.slow  # a subprocess run or a learning check
 def test_list_and_bad_input():
     r = _run("--list")

@@ -281,6 +281,13 @@ def resolve(args, env, grid=None) -> None:
     ``grid``: the traced values (``progress.GridPoint``) a figure runs with these settings, each
     range-checked like the flags; None = the flags' own values.
     """
+    fill_defaults(args, env)
+    check_resolved(args, env, grid)
+
+
+def fill_defaults(args, env) -> None:
+    """Fills every setting left None with the task's default; checks only the physics and
+    --pessimistic-q, which decide what the rest means. Idempotent."""
     d = env.defaults
     pick = lambda v, default: default if v is None else v
     args.physics = pick(getattr(args, "physics", None), default_physics(env))
@@ -313,6 +320,10 @@ def resolve(args, env, grid=None) -> None:
         ppo_steps, ppo_every = ppo.PRESET_BUDGETS.get(args.ppo_preset, (ppo_steps, ppo_every))
     args.ppo_steps = pick(args.ppo_steps, ppo_steps)
     args.ppo_eval_every = pick(args.ppo_eval_every, ppo_every)
+
+
+def check_resolved(args, env, grid=None) -> None:
+    """Checks settings that ``fill_defaults`` has completed (see ``resolve``)."""
     check_given(args)  # every value is given now: the ranges, the int32 counters, the division
     if args.steps % args.eval_every:  # a task without built-in defaults (check_given skips it)
         raise UsageError(f"--eval-every ({args.eval_every}) must divide --steps ({args.steps})")

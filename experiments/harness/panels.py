@@ -189,9 +189,9 @@ PEG_WEIGHTS = (
 )
 # The same rule on the authors' peg task (K = 100, H = 20, b = -1: the planner's target at its
 # noisy reading): the task's decay (λF 0.85), the hand-picked decays the issue names (λF 0.5,
-# 0.75, 0.95) and Fig. 2a's best fixed λ (0.5). Meant for the screening size (--scale 0.16,
-# 12k steps, with --set eval_every=6000), where every decay reaches its λF at the end, to pick
-# the best hand-picked decay for the seeds after.
+# 0.75, 0.95) and Fig. 2a's best fixed λ (0.5). Meant for the screening size (--scale 0.16
+# --set eval_every=6000: 12k steps validated every 6k), where every decay reaches its λF at
+# the end, to pick the best hand-picked decay for the seeds after.
 PEG_ADAPTIVE = GridPoint("adaptive λ", 1.0, 1.0, -1.0)
 PANELS["adaptive-lambda-peg"] = Panel(
     "adaptive-lambda-peg", "beyond the paper (sec. 6)", "O2",
