@@ -173,6 +173,13 @@ def build_parsers() -> dict:
                          "mean ± s.e. recomputed over all of them, the learned Q of every "
                          "seed. `figures.py --merge DIR ...` is the same command.")
     merge.add_argument("dirs", nargs="+", metavar="DIR", help="the parts' folders")
+    merge.add_argument("--curves", default=None, metavar="LABEL,...",
+                       help="merge only these curves of the parts, with their programs' "
+                            "baselines (labels as figures.py list prints them): each part "
+                            "keeps the named curves it ran, and parts by seeds must each have "
+                            "all of them. For a screening part that ran more curves than the "
+                            "later seeds of the ones it picked [default: every curve the parts "
+                            "ran]")
     merge.add_argument("--out", default=None,
                        help="output folder; must not exist or be empty "
                             "[default: runs/fig-NAME-<time>]")
@@ -382,10 +389,10 @@ def redraw(out):
     return figure_report.write(panel, spec, plan, finished, out)
 
 
-def merge(folders, out=None):
+def merge(folders, out=None, curves=None):
     """Builds the figure that the finished parts in ``folders`` make together in ``out``
     (default runs/fig-NAME-<time>) from their sealed program files only (harness/parts.py);
-    (its results, out)."""
+    (its results, out). ``curves``: --curves' text, the curves to keep (None: all)."""
     specs = []
     for f in folders:
         if not os.path.isdir(f):
@@ -402,7 +409,16 @@ def merge(folders, out=None):
     panel = panels.PANELS[specs[0]["name"]]
     out = out or store.default_out(f"fig-{panel.name}")
     store.check_out(out)
-    spec = parts.merged_spec(specs, folders, parts.labels(panel.programs), panel.ppo)
+    all_labels = parts.labels(panel.programs)
+    ran = None
+    if curves is not None:
+        ran = [s.get("curves") or all_labels for s in specs]
+        specs = parts.narrow(specs, folders, parts.parse_curves(curves, panel.programs),
+                             all_labels)
+    spec = parts.merged_spec(specs, folders, all_labels, panel.ppo)
+    if ran is not None:  # what each part ran, beside the curves taken from it
+        for entry, labels in zip(spec["parts"], ran):
+            entry["ran"] = labels
     plan = [(p, program_args(panel, p, spec, spec.get("devices"), True))
             for p in programs_of(panel, spec)]
     finished = {}
@@ -412,12 +428,12 @@ def merge(folders, out=None):
         if not loaded:
             raise cli.UsageError(f"--merge: no part has program {p.name}'s folder (a results/ "
                                  "copy must keep its program folders)")
-        finished[p.name] = (parts.merge_seed_program if parts.by_seeds(specs)
-                            else parts.merge_program)(p, loaded)
+        finished[p.name] = (parts.merge_seed_program(p, loaded, narrowed=curves is not None)
+                            if parts.by_seeds(specs) else parts.merge_program(p, loaded))
     store.prepare_out(out)  # checked: earlier results are never overwritten
     store.write_atomic(os.path.join(out, SPEC), spec_text(spec))
     for name, (res, rows) in finished.items():
-        parts.write_program(os.path.join(out, name), res, rows)
+        parts.write_program(os.path.join(out, name), res, rows, narrowed=curves is not None)
     return figure_report.write(panel, spec, plan, finished, out), out
 
 
@@ -511,7 +527,7 @@ def do_status(args, argv) -> int:
 
 
 def do_merge(args, argv) -> int:
-    results, out = merge(args.dirs, args.out)
+    results, out = merge(args.dirs, args.out, args.curves)
     left = results.get("curves")
     print(f"merged {len(args.dirs)} parts into {out}/ ({len(results['summary'])} curves"
           + (f"; still a part: {', '.join(left)}" if left else "; the whole panel") + ")")

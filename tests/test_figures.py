@@ -263,6 +263,43 @@ def test_figure_in_seed_parts_merges_to_the_whole_figure(uninterrupted, tmp_path
     assert r.returncode == 2 and "--seed must be >= 0" in r.stderr
 
 
+def test_merge_curves_joins_a_sweeping_part_to_later_seeds_of_one_curve(uninterrupted, tmp_path):
+    """The whole tiny figure (seeds 0-1, every curve) and seed 2 of one of its curves (--seed 2
+    --curves), merged with --curves naming that curve: it over three seeds, every row from the
+    part that ran it, the other curves and the program without it left out, the learned Q of
+    its three trajectories only; without --curves (the parts' curves differ) or with a curve
+    the later part did not run, refused in one line."""
+    import numpy as np
+    from mpqjax import checkpoint
+    later, whole = str(tmp_path / "s2"), str(tmp_path / "whole")
+    tiny = [t if t != "2" else "1" for t in TINY]  # --seeds 1
+    r = _run("horizon", *tiny, "--curves", "λ 1->0.75", "--seed", "2", "--out", later)
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _run("--merge", uninterrupted, later, "--curves", "lambda 1->0.75", "--out", whole)
+    assert r.returncode == 0 and "still a part: λ 1→0.75" in r.stdout, r.stderr[-3000:]
+    res = json.load(open(os.path.join(whole, "results.json")))
+    assert res["seeds"] == 3 and set(res["programs"]) == {"h64"}
+    spec = json.load(open(os.path.join(whole, "figure.json")))
+    assert [p["ran"] for p in spec["parts"]] == [["λ=1", "λ 1→0.75"], ["λ 1→0.75"]]
+    row = lambda f: (f[1], int(f[2]), float(f[3]), float(f[4]))  # method, seed, step, reward
+    rows = lambda out: {row(l.split(",")) for l in open(os.path.join(out, "curves.csv"))
+                        if l.startswith("h64,") and "λ=1" not in l}
+    merged = rows(whole)
+    assert merged == rows(uninterrupted) | rows(later)  # every row from the part that ran it
+    assert {r[1] for r in merged} == {0, 1, 2} and {r[0] for r in merged} == {
+        "mppi-true", "mppi-biased", "mpq:λ 1→0.75"}
+    q = checkpoint.load_q(os.path.join(whole, "h64", "q_final.msgpack"))
+    assert [(r["grid_point"], int(r["seed"])) for r in q["rows"]] == [
+        ("mpq:λ 1→0.75", s) for s in (0, 1, 2)]
+    one = checkpoint.load_q(os.path.join(later, "h64", "q_final.msgpack"))
+    leaf = lambda f: np.asarray(jax_leaves(f["params"])[0])
+    assert leaf(q).shape[0] == 3 and np.array_equal(leaf(q)[2], leaf(one)[0])
+    for extra, words in [([], "curves"), (["--curves", "λ=1"], "λ=1")]:
+        r = _run("--merge", uninterrupted, later, *extra, "--out", str(tmp_path / "refused"))
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+            (extra, r.stderr)
+
+
 def jax_leaves(tree):
     import jax
     return jax.tree.leaves(tree)

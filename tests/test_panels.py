@@ -68,7 +68,7 @@ def test_list_and_bad_input():
                         (["fixed-lambda", "--no-ppo", "--curves", "λ=0.3"], "unknown curve 'λ=0.3'"),
                         (["fixed-lambda", "--curves", "λ=0.9"], "add --no-ppo"),
                         (["--merge", "a", "--table", "b"], "one mode at a time"),
-                        (["--merge", "a", "--curves", "λ=1"], "drop --curves λ=1"),
+                        (["--merge", "a", "--seeds", "2"], "drop --seeds 2"),
                         (["--merge", "a", "--scale", "0.5"], "drop --scale"),
                         (["--table", "a", "--out", "b"], "drop --out"),
                         (["table", "a", "--out", "b"], "drop --out"),
@@ -175,6 +175,41 @@ def test_merge_by_seeds_recomputes_each_methods_summary_over_all_seeds():
         ("mppi-true", 0.0, 0), ("mppi-true", 0.0, 1), ("mppi-true", 0.0, 2), ("mpq", 0.0, 0),
         ("mpq", 0.0, 1)]
     assert res["mpq_from"] == ["A", "B"] and [p["seed"] for p in res["parts"]] == [0, 1]
+
+
+def test_merge_curves_narrows_parts_by_seeds_to_the_named_curves():
+    """merge --curves: a part that swept more curves gives only the named ones (its other
+    methods' rows dropped); a later part by seeds that lacks a named curve is refused."""
+    from harness import parts, report
+    from harness.cli import UsageError
+    program = panels.PANELS["peg"].programs[0]  # its grid: λ 1→0.85
+
+    def part(seeds, methods):
+        rows = [{"method": m, "seed": s, "env_step": 0.0, "reward": -100.0 - s,
+                 "success_rate": 0.0} for m in methods for s in seeds]
+        return {"methods": {m: report.summarize(m, [[-100.0 - s] for s in seeds], [0])
+                            for m in methods},
+                "timing": {}, "config": {"seeds": len(seeds), "seed": seeds[0]}}, rows
+
+    a = part([0], ["mppi-true", "mpq:λ 1→0.85", "mpq:λ 1→0.5"])
+    b = part([1, 2], ["mppi-true", "mpq:λ 1→0.85"])
+    res, rows = parts.merge_seed_program(program, [("A", a), ("B", b)], narrowed=True)
+    assert list(res["methods"]) == ["mppi-true", "mpq:λ 1→0.85"]
+    assert res["methods"]["mpq:λ 1→0.85"]["per_seed_final"] == [-100.0, -101.0, -102.0]
+    assert {r["method"] for r in rows} == {"mppi-true", "mpq:λ 1→0.85"} and len(rows) == 6
+    with pytest.raises(UsageError, match="has the methods"):  # not narrowed: they differ
+        parts.merge_seed_program(program, [("A", a), ("B", b)])
+    spec = lambda seed, seeds, curves: {"name": "x", "seed": seed, "seeds": seeds,
+                                        "curves": curves}
+    labels = ["λ 1→0.85", "λ 1→0.5"]
+    narrowed = parts.narrow([spec(0, 1, None), spec(1, 2, ["λ 1→0.85"])], ["A", "B"],
+                            ["λ 1→0.85"], labels)
+    assert [s["curves"] for s in narrowed] == [["λ 1→0.85"], ["λ 1→0.85"]]
+    with pytest.raises(UsageError, match="B did not run λ 1→0.5"):
+        parts.narrow([spec(0, 1, None), spec(1, 2, ["λ 1→0.85"])], ["A", "B"], labels, labels)
+    with pytest.raises(UsageError, match="B ran none of λ 1→0.5"):
+        parts.narrow([spec(0, 1, None), spec(1, 2, ["λ 1→0.85"])], ["A", "B"], ["λ 1→0.5"],
+                     labels)
 
 
 def test_merge_matches_each_parts_biased_baseline_by_its_bias():

@@ -77,6 +77,27 @@ def select(programs, chosen):
     return out
 
 
+def narrow(specs, folders, chosen, all_labels):
+    """The parts' settings as if each had run only the ``chosen`` curves it did run (merge
+    --curves); raises UsageError where a part ran none of them, or where parts by seeds do not
+    each have all of them (every seed of a merged curve must come from somewhere)."""
+    out = []
+    for spec, folder in zip(specs, folders):
+        have = spec.get("curves") or all_labels
+        keep = [label for label in have if label in chosen]
+        if not keep:
+            raise UsageError(f"--merge --curves: {folder} ran none of {', '.join(chosen)} "
+                             f"(it ran {', '.join(have)})")
+        out.append(dict(spec, curves=None if keep == all_labels else keep))
+    if by_seeds(specs):
+        for spec, folder in zip(out, folders):
+            lacking = [label for label in chosen if label not in (spec["curves"] or all_labels)]
+            if lacking:
+                raise UsageError(f"--merge --curves: {folder} did not run {lacking[0]} (parts "
+                                 "by seeds must each have every merged curve)")
+    return out
+
+
 def merged_spec(specs, folders, all_labels, ppo_drawn=False):
     """The settings of the figure the parts make together (raises UsageError if they are not
     parts of one figure): theirs, with the union of their curves (no ``curves`` key once it is
@@ -206,21 +227,27 @@ SUMMARY_FIELDS = ("per_seed_final", "per_seed_best", "final_mean", "final_se", "
                   "success_best_se", "success_curve_mean")
 
 
-def merge_seed_program(program, loaded):
+def merge_seed_program(program, loaded, narrowed=False):
     """(results, rows) of one program of a figure merged from parts by seeds.
 
-    loaded: [(part folder, (results, rows))] in --merge order. The rows are every part's (each
+    loaded: [(part folder, (results, rows))] in --merge order; ``narrowed`` (merge --curves):
+    only the MPQ(λ) curves of ``program``'s grid are merged. The rows are every part's (each
     (method, seed, env step) once); every method's summary is ``report.summarize`` of them over
     all the seeds, its other fields (label, planner bias, grid point) the first part's; the
     timings add up; ``parts`` records each part's seeds, machine and baseline means."""
     first = loaded[0][1][0]
-    keys = list(first["methods"])
+    # narrowed (merge --curves): the program's own curves, which may leave out some a part
+    # ran, and its baselines
+    wanted = {progress.mpq_key(p) for p in program.grid}
+    own = lambda res: [k for k in res["methods"]
+                       if not (narrowed and k.startswith("mpq")) or k in wanted]
+    keys = own(first)
     for folder, (res, _) in loaded[1:]:
-        if list(res["methods"]) != keys:
+        if own(res) != keys:
             raise UsageError(f"--merge: program {program.name}: {folder} has the methods "
-                             f"{', '.join(res['methods'])}, {loaded[0][0]} {', '.join(keys)}")
+                             f"{', '.join(own(res))}, {loaded[0][0]} {', '.join(keys)}")
     order = {k: i for i, k in enumerate(keys)}
-    rows = sorted((r for _, (_, rs) in loaded for r in rs),
+    rows = sorted((r for _, (_, rs) in loaded for r in rs if r["method"] in order),
                   key=lambda r: (order.get(r["method"], len(order)), r["env_step"], r["seed"]))
     methods = {}
     for k in keys:
@@ -263,14 +290,16 @@ def merge_seed_program(program, loaded):
     return res, rows
 
 
-def concat_q(paths, out):
+def concat_q(paths, out, keep=None):
     """One Q file (``checkpoint.save_q``'s) of the trajectories of parts by seeds, in the order
-    a single run writes them (grid point, then seed)."""
+    a single run writes them (grid point, then seed); ``keep``: the grid points (MPQ(λ) method
+    keys) to keep [default: all]."""
     import numpy as np
     import jax
     from mpqjax import checkpoint
     files = [checkpoint.load_q(p) for p in paths]
-    entries = [(r, fi, i) for fi, f in enumerate(files) for i, r in enumerate(f["rows"])]
+    entries = [(r, fi, i) for fi, f in enumerate(files) for i, r in enumerate(f["rows"])
+               if keep is None or r["grid_point"] in keep]
     points = list(dict.fromkeys(r["grid_point"] for r, _, _ in entries))
     entries.sort(key=lambda e: (points.index(e[0]["grid_point"]), int(e[0]["seed"])))
     take = lambda leaves: np.stack([leaves[fi][i] for _, fi, i in entries])
@@ -299,15 +328,21 @@ def load_part_program(folder, program_name):
     return figure_report.load_run(sub)
 
 
-def write_program(sub, results, rows):
+def write_program(sub, results, rows, narrowed=False):
     """A merged program's folder: results.json and curves.csv, sealed (what --redraw, --table
     and a later --merge read), and the learned Q of the one part its MPQ(λ) curves come from,
-    where that part kept it (of parts by seeds: every part's, in one file)."""
+    where that part kept it (of parts by seeds: every part's, in one file). ``narrowed``
+    (merge --curves): a part's Q file may hold curves left out, so only the merged ones are
+    kept."""
     os.makedirs(sub, exist_ok=True)
     parts = results.get("mpq_from", [])
     qs = [os.path.join(p, os.path.basename(sub), report.Q_FILE) for p in parts]
+    keep = [k for k in results["methods"] if k.startswith("mpq")] if narrowed else None
     if len(parts) == 1 and os.path.exists(qs[0]):
-        shutil.copyfile(qs[0], os.path.join(sub, report.Q_FILE))
+        if keep is None:
+            shutil.copyfile(qs[0], os.path.join(sub, report.Q_FILE))
+        else:
+            concat_q(qs, os.path.join(sub, report.Q_FILE), keep)
     elif len(parts) > 1 and "seeds" in results["parts"][0] and all(map(os.path.exists, qs)):
-        concat_q(qs, os.path.join(sub, report.Q_FILE))  # parts by seeds: every seed's Q
+        concat_q(qs, os.path.join(sub, report.Q_FILE), keep)  # parts by seeds: every seed's Q
     report.write_results(sub, results, rows)
