@@ -177,8 +177,8 @@ def build_parsers() -> dict:
                        help="merge only these curves of the parts, with their programs' "
                             "baselines (labels as figures.py list prints them): each part "
                             "keeps the named curves it ran, and parts by seeds must each have "
-                            "all of them. For a screening part that ran more curves than the "
-                            "later seeds of the ones it picked [default: every curve the parts "
+                            "all of them (e.g. a screening seed that swept more curves, with "
+                            "later seeds of the ones it picked) [default: every curve the parts "
                             "ran]")
     merge.add_argument("--out", default=None,
                        help="output folder; must not exist or be empty "
