@@ -81,20 +81,18 @@ def narrow(specs, folders, chosen, all_labels):
     """The parts' settings as if each had run only the ``chosen`` curves it did run (merge
     --curves); raises UsageError where a part ran none of them, or where parts by seeds do not
     each have all of them (every seed of a merged curve must come from somewhere)."""
-    out = []
+    out, seeds = [], by_seeds(specs)
     for spec, folder in zip(specs, folders):
         have = spec.get("curves") or all_labels
         keep = [label for label in have if label in chosen]
+        lacking = [label for label in chosen if label not in have]
         if not keep:
             raise UsageError(f"--merge --curves: {folder} ran none of {', '.join(chosen)} "
                              f"(it ran {', '.join(have)})")
+        if seeds and lacking:
+            raise UsageError(f"--merge --curves: {folder} did not run {lacking[0]} (parts "
+                             "by seeds must each have every merged curve)")
         out.append(dict(spec, curves=None if keep == all_labels else keep))
-    if by_seeds(specs):
-        for spec, folder in zip(out, folders):
-            lacking = [label for label in chosen if label not in (spec["curves"] or all_labels)]
-            if lacking:
-                raise UsageError(f"--merge --curves: {folder} did not run {lacking[0]} (parts "
-                                 "by seeds must each have every merged curve)")
     return out
 
 
