@@ -246,7 +246,7 @@ def merge_seed_program(program, loaded, narrowed=False):
                              f"{', '.join(own(res))}, {loaded[0][0]} {', '.join(keys)}")
     order = {k: i for i, k in enumerate(keys)}
     rows = sorted((r for _, (_, rs) in loaded for r in rs if r["method"] in order),
-                  key=lambda r: (order.get(r["method"], len(order)), r["env_step"], r["seed"]))
+                  key=lambda r: (order[r["method"]], r["env_step"], r["seed"]))
     methods = {}
     for k in keys:
         entry = first["methods"][k]
