@@ -79,9 +79,9 @@ def main(argv=None):
     seen = {}
     host, simulate = c._host, c._simulate
 
-    def record_host(*a):
-        seen["host"] = [np.array(x) for x in a]
-        return host(*a)
+    def record_host(*a, **kw):
+        seen["host"] = ([np.array(x) for x in a], kw)
+        return host(*a, **kw)
 
     def record_simulate(*a):
         seen["simulate"] = a
@@ -90,20 +90,24 @@ def main(argv=None):
     c._host = record_host
     jax.block_until_ready(jax.jit(jax.vmap(lambda a: env.rollout(m, s0, a)))(acts))
     c._host, c._simulate = host, record_simulate
-    host(*seen["host"])
+    host_args, host_kw = seen["host"]  # (fields, packed rows), leading batch axes
+    host(*host_args, **host_kw)
     c._simulate = simulate
-    flat, q, v, ctrl, mocap, warm = seen["host"]  # leading batch axes, size 1 where not batched
     sim_call = lambda: c._simulate(*seen["simulate"])  # noqa: E731
     pool, replay = replay_floor_fn(c, sim_call, c.nthread)
     calls = {
         "pool": pool,
         "simulate": sim_call,
-        "host": lambda: c._host(flat, q, v, ctrl, mocap, warm),
+        "host": lambda: c._host(*host_args, **host_kw),
     }
+    # the batch's own start state, controls and mocap positions, unpacked from its host rows
+    row = host_args[1].reshape(-1, host_args[1].shape[-1])
+    steps, nq, nv = host_kw["steps"], c.nq, c.nv
+    ctrl = row[:, nq + 2 * nv:nq + 2 * nv + steps * c.nu].reshape(-1, steps, c.nu)
     cb = jax.jit(jax.vmap(lambda a_, q_, v_, mo_: c.rollout(fields, q_, v_, a_, mo_),
                           in_axes=(0, None, None, None)))
-    cb_args = (jnp.asarray(ctrl), jnp.asarray(q[0]), jnp.asarray(v[0]),
-               jnp.asarray(mocap[0]).reshape(H, c.nmocap, 3))
+    cb_args = (jnp.asarray(ctrl), jnp.asarray(row[0, :nq]), jnp.asarray(row[0, nq:nq + nv]),
+               jnp.asarray(row[0, nq + 2 * nv + steps * c.nu:]).reshape(steps, c.nmocap, 3))
     calls["callback"] = lambda: cb(*cb_args)
     full = jax.jit(jax.vmap(lambda a: env.rollout(m, s0, a)))
     calls["rollout"] = lambda: full(acts)
@@ -117,13 +121,15 @@ def main(argv=None):
         lambda tot, a: (tot + jnp.sum(jax.vmap(lambda x: env.rollout(m_, s_, x)[1])(a)), None),
         0.0, a_)[0])
     calls["rollout_in_scan"] = lambda: in_scan(m, s0, acts_r)
-    outs = jax.eval_shape(cb, *cb_args)
-    ready = tuple(np.zeros(o.shape, o.dtype) for o in outs)
+    # the real host call's inputs and output, the host function only returning a ready array
+    ready = np.zeros(host(*host_args, **host_kw).shape, np.float32)
+    out = jax.ShapeDtypeStruct(ready.shape, jnp.float32)
     dispatch = jax.jit(lambda *a: jax.lax.scan(  # inputs changed per call: none is hoisted
-        lambda tot, i: (tot + sum(jnp.sum(x) for x in jax.pure_callback(
-            lambda *_: ready, outs, *[x + i for x in a])), None),
+        lambda tot, i: (tot + jnp.sum(jax.pure_callback(
+            lambda *_: ready, out, *[x + i for x in a])), None),
         0.0, jnp.arange(R, dtype=jnp.float32))[0])
-    calls["dispatch_in_scan"] = lambda: dispatch(*cb_args)
+    dispatch_args = [jnp.asarray(x) for x in host_args]
+    calls["dispatch_in_scan"] = lambda: dispatch(*dispatch_args)
     calls["floor_2t"], floor = c_floor_fn(env, K, H * c.substeps, 2)
     for call in calls.values():  # compile and warm up
         jax.block_until_ready(call())

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import functools
 import os
 import threading
 from typing import Optional, Sequence
@@ -160,13 +161,17 @@ class CPhysics:
             mocap_pos = jnp.broadcast_to(jnp.asarray(self._mocap0, f32), (steps, self.nmocap, 3))
         if warmstart is None:
             warmstart = jnp.zeros((self.nv,), f32)
-        args = (flat, jnp.asarray(qpos, f32), jnp.asarray(qvel, f32), jnp.asarray(ctrl, f32),
-                jnp.asarray(mocap_pos, f32).reshape(steps, self.nmocap * 3),
-                jnp.asarray(warmstart, f32))
-        out = (jax.ShapeDtypeStruct((steps, self.nq), f32),
-               jax.ShapeDtypeStruct((steps, self.nv), f32),
-               jax.ShapeDtypeStruct((steps, self.nsensordata), f32))
-        return jax.pure_callback(self._host, out, *args, vmap_method="expand_dims")
+        # Two inputs and one output, not six and three: JAX's host-call layer pays per array
+        # (docs/performance.md), and the fields keep their own, smaller batch (the model cache
+        # is keyed on it) while everything per row travels packed in one vector.
+        row = jnp.concatenate([jnp.ravel(jnp.asarray(x, f32)) for x in
+                               (qpos, qvel, warmstart, ctrl, mocap_pos)])
+        n = self.nq + self.nv + self.nsensordata
+        out = jax.pure_callback(functools.partial(self._host, steps=steps),
+                                jax.ShapeDtypeStruct((steps, n), f32), flat, row,
+                                vmap_method="expand_dims")
+        return (out[..., :self.nq], out[..., self.nq:self.nq + self.nv],
+                out[..., self.nq + self.nv:])
 
     # ------------------------------------------------------------------ host side
     def _model_for(self, values: np.ndarray) -> mujoco.MjModel:
@@ -186,32 +191,26 @@ class CPhysics:
             self._models.popitem(last=False)
         return m
 
-    def _host(self, flat, qpos, qvel, ctrl, mocap, warm):
-        """The callback: numpy arrays with leading batch axes (size 1 where not batched)."""
-        core = {"flat": 1, "qpos": 1, "qvel": 1, "ctrl": 2, "mocap": 2, "warm": 1}
-        arrays = dict(flat=np.asarray(flat), qpos=np.asarray(qpos), qvel=np.asarray(qvel),
-                      ctrl=np.asarray(ctrl), mocap=np.asarray(mocap), warm=np.asarray(warm))
-        batch = np.broadcast_shapes(*(a.shape[:a.ndim - core[k]] for k, a in arrays.items()))
+    def _host(self, flat, row, steps):
+        """The callback: numpy arrays with leading batch axes (size 1 where not batched): the
+        fields [..., F] and each row's packed (qpos, qvel, warm start, ctrl [T, nu], mocap
+        [T, nmocap, 3]) [..., R]; T = ``steps``. Returns [..., T, nq + nv + nsensordata]."""
+        flat, row = np.asarray(flat), np.asarray(row)
+        batch = np.broadcast_shapes(flat.shape[:-1], row.shape[:-1])
         rows = int(np.prod(batch))
-        steps = arrays["ctrl"].shape[-2]
-
-        def full(name):
-            a = arrays[name]
-            return np.broadcast_to(a, batch + a.shape[a.ndim - core[name]:]).reshape(
-                (rows,) + a.shape[a.ndim - core[name]:])
+        nq, nv, nu = self.nq, self.nv, self.nu
+        packed = np.broadcast_to(row, batch + row.shape[-1:]).reshape(rows, row.shape[-1])
+        q, v, w = packed[:, :nq], packed[:, nq:nq + nv], packed[:, nq + nv:nq + 2 * nv]
+        c = packed[:, nq + 2 * nv:nq + 2 * nv + steps * nu].reshape(rows, steps, nu)
+        mo = packed[:, nq + 2 * nv + steps * nu:].reshape(rows, steps, 3 * self.nmocap)
 
         # One C model per distinct field values, found on the fields' own (small) batch.
-        f = arrays["flat"]
+        f = flat
         f_batch = f.shape[:-1]
         f_rows = f.reshape(int(np.prod(f_batch)), f.shape[-1])
         which = np.broadcast_to(np.arange(len(f_rows)).reshape(f_batch), batch).reshape(-1)
-        q, v, c, mo, w = full("qpos"), full("qvel"), full("ctrl"), full("mocap"), full("warm")
-        finite = (np.isfinite(q).all(-1) & np.isfinite(v).all(-1) & np.isfinite(w).all(-1)
-                  & np.isfinite(c).all((-1, -2)) & np.isfinite(mo).all((-1, -2)))
-        finite &= np.isfinite(f_rows).all(-1)[which]
-        out_q = np.full((rows, steps, self.nq), np.nan, np.float32)
-        out_v = np.full((rows, steps, self.nv), np.nan, np.float32)
-        out_s = np.full((rows, steps, self.nsensordata), np.nan, np.float32)
+        finite = np.isfinite(packed).all(-1) & np.isfinite(f_rows).all(-1)[which]
+        out = np.full((rows, steps, nq + nv + self.nsensordata), np.nan, np.float32)
         ok = np.flatnonzero(finite)
         self.calls += 1
         if ok.size:
@@ -223,14 +222,12 @@ class CPhysics:
                 state, sensors = self._simulate(models, q[ok], v[ok], c[ok], mo[ok], w[ok])
             n = self.substeps
             after = state[:, n - 1:steps * n:n]
-            out_q[ok] = after[..., self._qpos_at:self._qpos_at + self.nq]
-            out_v[ok] = after[..., self._qvel_at:self._qvel_at + self.nv]
+            out[ok, :, :nq] = after[..., self._qpos_at:self._qpos_at + nq]
+            out[ok, :, nq:nq + nv] = after[..., self._qvel_at:self._qvel_at + nv]
             if self.nsensordata:  # mj_step evaluates them at the state it starts from
-                out_s[ok] = (sensors[:, n::n] if self.sensors_at == "state"
-                             else sensors[:, n - 1:steps * n:n])
-        shape = batch + (steps,)
-        return (out_q.reshape(shape + (self.nq,)), out_v.reshape(shape + (self.nv,)),
-                out_s.reshape(shape + (self.nsensordata,)))
+                out[ok, :, nq + nv:] = (sensors[:, n::n] if self.sensors_at == "state"
+                                        else sensors[:, n - 1:steps * n:n])
+        return out.reshape(batch + out.shape[1:])
 
     def _simulate(self, models, q, v, c, mocap, warm) -> tuple[np.ndarray, np.ndarray]:
         """state [rows, T * substeps (+ 1 with sensors), nstate] and sensordata of C MuJoCo's

@@ -121,3 +121,16 @@ def test_q_floor_evaluates_q_once_at_every_planned_state(cartpole, trained):
                        for k in range(K) for h in range(H + 1)]
     assert len(set(values)) == len(values) == steps * S * K * (H + 1)  # all distinct
     np.testing.assert_allclose(total, sum(values), rtol=1e-5)
+
+
+def test_c_physics_ab_loads_the_backend_of_an_earlier_commit():
+    """c_physics_ab.py's baseline is mpqjax/c_physics.py as committed at --ref, loaded as a
+    module of its own (not the installed one); a revision git does not know is named."""
+    import c_physics_ab
+    from mpqjax import c_physics
+
+    ref = c_physics_ab.load_ref("HEAD")
+    assert ref.CPhysics is not c_physics.CPhysics and ref.__name__ == "c_physics_ref"
+    assert callable(ref.CPhysics.rollout) and callable(ref.model_fields)
+    with pytest.raises(ValueError, match="'no-such-revision'"):
+        c_physics_ab.load_ref("no-such-revision")
