@@ -34,10 +34,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def load_ref(ref: str):
-    """``mpqjax/c_physics.py`` at git revision ``ref`` as a module (named for the revision)."""
+    """``mpqjax/c_physics.py`` at git revision ``ref`` as a module, with its commit's hash as
+    ``COMMIT``."""
     try:
-        src = subprocess.run(["git", "show", f"{ref}:mpqjax/c_physics.py"], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout
+        git = lambda *a: subprocess.run(["git", *a], cwd=ROOT, check=True,  # noqa: E731
+                                        capture_output=True, text=True).stdout
+        src = git("show", f"{ref}:mpqjax/c_physics.py")
+        commit = git("rev-parse", "--verify", f"{ref}^{{commit}}").strip()
     except (OSError, subprocess.CalledProcessError) as e:
         raise ValueError(f"cannot read mpqjax/c_physics.py at {ref!r}: "
                          f"{(getattr(e, 'stderr', '') or str(e)).strip()}") from None
@@ -48,6 +51,7 @@ def load_ref(ref: str):
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
+    module.COMMIT = commit
     return module
 
 
@@ -127,7 +131,7 @@ def main(argv=None) -> int:
           f"the same states to the bit: {same}")
     out = args.out or os.path.join("results", "benchmarks",
                                    f"c_physics_ab-{args.env.replace(':', '-')}.json")
-    write_json(out, {"env": args.env, "ref": args.ref, "seeds": S, "particles": args.particles,
+    write_json(out, {"env": args.env, "ref": args.ref, "ref_commit": ref.COMMIT, "seeds": S, "particles": args.particles,
                      "horizon": args.horizon, "scan_steps": N, "repeats": args.repeats,
                      "rows": [row]})
     return 0 if same else 1

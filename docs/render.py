@@ -183,6 +183,32 @@ BENCH_ROWS = {
              ("c-CheetahRun", "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
              ("mjx-" + n, "MJX", "one", "mjx_floor_step_ms")
              for n in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]]),
+    "playground-floors-f26": (
+        ["task (3 seeds, K = 60, H = 8)", "per real step", "its physics alone", "its Q alone",
+         "its learning alone", "its true-world step alone", "step over physics (target 1.3x)",
+         "the four floors over physics", "step over all four"],
+        [(f"results/benchmarks/protocol-playground-{t}-f26{suffix}.json", 0, [
+            "{env} (" + tag + ")", "{%s_step_ms:.2f} ms" % v, "{%s:.2f} ms" % phys,
+            "{%s_q_floor_step_ms:.2f} ms" % v, "{%s_learn_floor_step_ms:.2f} ms" % v,
+            "{%s_world_floor_step_ms:.2f} ms" % v, "{%s_step_ms / %s:.2f}x" % (v, phys),
+            "{%s_step_ms / %s_step_over_floors / %s:.2f}x" % (v, v, phys),
+            "{%s_step_over_floors:.2f}x" % v])
+         for t, suffix, tag, v, phys in [
+             ("c-CheetahRun", "-packed", "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
+             ("mjx-" + n, "", "MJX", "one", "mjx_floor_step_ms")
+             for n in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]]),
+    "c-physics-ab": (
+        ["task (C MuJoCo, 3 seeds, K = 60, H = 8)", "training step, packed / six arrays",
+         "ratio", "true-world step, packed / six arrays", "ratio",
+         "step over its replayed physics, packed / six arrays", "the same states to the bit"],
+        [(f"results/benchmarks/c_physics_ab-playground-{t}.json", 0, [
+            "{env}", "{ms_per_real_step['this_step']:.2f} / {ms_per_real_step['ref_step']:.2f} ms",
+            "{step_this_over_ref:.2f}x",
+            "{ms_per_real_step['this_world']:.2f} / {ms_per_real_step['ref_world']:.2f} ms",
+            "{world_this_over_ref:.2f}x",
+            "{step_over_replay['this']:.2f}x / {step_over_replay['ref']:.2f}x",
+            "{'yes' if same_to_the_bit else 'no'}"])
+         for t in ("CheetahRun", "HopperStand")]),
     "physics-on-cpu": (
         ["what is timed", "ours", "replayed physics", "ratio (target)", "over the generic floor",
          "command"],

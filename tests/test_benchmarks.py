@@ -132,5 +132,6 @@ def test_c_physics_ab_loads_the_backend_of_an_earlier_commit():
     ref = c_physics_ab.load_ref("HEAD")
     assert ref.CPhysics is not c_physics.CPhysics and ref.__name__ == "c_physics_ref"
     assert callable(ref.CPhysics.rollout) and callable(ref.model_fields)
+    assert len(ref.COMMIT) == 40 and int(ref.COMMIT, 16) >= 0
     with pytest.raises(ValueError, match="'no-such-revision'"):
         c_physics_ab.load_ref("no-such-revision")
