@@ -205,9 +205,8 @@ class CPhysics:
         mo = packed[:, nq + 2 * nv + steps * nu:].reshape(rows, steps, 3 * self.nmocap)
 
         # One C model per distinct field values, found on the fields' own (small) batch.
-        f = flat
-        f_batch = f.shape[:-1]
-        f_rows = f.reshape(int(np.prod(f_batch)), f.shape[-1])
+        f_batch = flat.shape[:-1]
+        f_rows = flat.reshape(int(np.prod(f_batch)), flat.shape[-1])
         which = np.broadcast_to(np.arange(len(f_rows)).reshape(f_batch), batch).reshape(-1)
         finite = np.isfinite(packed).all(-1) & np.isfinite(f_rows).all(-1)[which]
         out = np.full((rows, steps, nq + nv + self.nsensordata), np.nan, np.float32)
