@@ -148,6 +148,25 @@ BENCH["adaptive-cartpole"] = (("results/benchmarks/protocol-cartpole-adaptive.js
                               _adaptive_cost("one"))
 BENCH["adaptive-peg"] = (("results/benchmarks/protocol-peg-adaptive.json",),
                          _adaptive_cost("c", replay=True))
+def _floors(files: tuple, extra_header: str, extra_cell: str) -> tuple:
+    """benchmarks/protocol.py's floors of the cheetah on C MuJoCo and the three MJX tasks, a
+    row each: files (the cheetah's file tag, the MJX tasks' with {} for the task), and one
+    column besides the step, the four floors and the step over physics and over all four
+    (``extra_cell``: an expression of {v}, the variant, and {phys}, its physics floor)."""
+    header = ["task (3 seeds, K = 60, H = 8)", "per real step", "its physics alone",
+              "its Q alone", "its learning alone", "its true-world step alone",
+              "step over physics (target 1.3x)", extra_header, "step over all four"]
+    rows = [(files[0], "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
+        (files[1].format(n), "MJX", "one", "mjx_floor_step_ms")
+        for n in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]
+    return header, [(f"results/benchmarks/protocol-playground-{t}.json", 0, [
+        "{env} (" + tag + ")", "{%s_step_ms:.2f} ms" % v, "{%s:.2f} ms" % phys,
+        "{%s_q_floor_step_ms:.2f} ms" % v, "{%s_learn_floor_step_ms:.2f} ms" % v,
+        "{%s_world_floor_step_ms:.2f} ms" % v, "{%s_step_ms / %s:.2f}x" % (v, phys),
+        "{%s:.2f}x" % extra_cell.format(v=v, phys=phys), "{%s_step_over_floors:.2f}x" % v])
+        for t, tag, v, phys in rows]
+
+
 # Benchmark tables whose rows come from different files (a row each): the header, then per row
 # (JSON file, index into its "rows" or None for the file's own fields, the row's cells); a
 # row's names are the file's top-level fields and then the row's
@@ -169,34 +188,11 @@ BENCH_ROWS = {
             "{one_step_over_mjx_floor:.2f}x", "{one_step_over_floor:.2f}x",
             "{one_compile_s:.1f} s"])
          for t in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]),
-    "playground-floors": (
-        ["task (3 seeds, K = 60, H = 8)", "per real step", "its physics alone", "its Q alone",
-         "its learning alone", "its true-world step alone", "step over physics (target 1.3x)",
-         "step over physics + Q", "step over all four"],
-        [(f"results/benchmarks/protocol-playground-{t}.json", 0, [
-            "{env} (" + tag + ")", "{%s_step_ms:.2f} ms" % v, "{%s:.2f} ms" % phys,
-            "{%s_q_floor_step_ms:.2f} ms" % v, "{%s_learn_floor_step_ms:.2f} ms" % v,
-            "{%s_world_floor_step_ms:.2f} ms" % v,
-            "{%s_step_ms / %s:.2f}x" % (v, phys), "{%s_step_over_physics_plus_q:.2f}x" % v,
-            "{%s_step_over_floors:.2f}x" % v])
-         for t, tag, v, phys in [
-             ("c-CheetahRun", "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
-             ("mjx-" + n, "MJX", "one", "mjx_floor_step_ms")
-             for n in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]]),
-    "playground-floors-f26": (
-        ["task (3 seeds, K = 60, H = 8)", "per real step", "its physics alone", "its Q alone",
-         "its learning alone", "its true-world step alone", "step over physics (target 1.3x)",
-         "the four floors over physics", "step over all four"],
-        [(f"results/benchmarks/protocol-playground-{t}-f26{suffix}.json", 0, [
-            "{env} (" + tag + ")", "{%s_step_ms:.2f} ms" % v, "{%s:.2f} ms" % phys,
-            "{%s_q_floor_step_ms:.2f} ms" % v, "{%s_learn_floor_step_ms:.2f} ms" % v,
-            "{%s_world_floor_step_ms:.2f} ms" % v, "{%s_step_ms / %s:.2f}x" % (v, phys),
-            "{%s_step_ms / %s_step_over_floors / %s:.2f}x" % (v, v, phys),
-            "{%s_step_over_floors:.2f}x" % v])
-         for t, suffix, tag, v, phys in [
-             ("c-CheetahRun", "-packed", "C MuJoCo", "c", "c_replay_floor_step_ms")] + [
-             ("mjx-" + n, "", "MJX", "one", "mjx_floor_step_ms")
-             for n in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]]),
+    "playground-floors": _floors(("c-CheetahRun", "mjx-{}"), "step over physics + Q",
+                                 "{v}_step_over_physics_plus_q"),
+    "playground-floors-f26": _floors(("c-CheetahRun-f26-packed", "mjx-{}-f26"),
+                                     "the four floors over physics",
+                                     "{v}_step_ms / {v}_step_over_floors / {phys}"),
     "c-physics-ab": (
         ["task (C MuJoCo, 3 seeds, K = 60, H = 8)", "training step, packed / six arrays",
          "ratio", "true-world step, packed / six arrays", "ratio",
