@@ -43,18 +43,25 @@ Variants, each timed in the same round-robin: with ``--physics mjx``, ``one`` (o
 and, where the machine has more than one core (or GPU), ``split`` with each planning step's
 particles split over --devices devices (``mpqjax.sharding``; on a CPU the cores are made JAX
 devices); with ``--physics c``, ``c``: C MuJoCo through one host callback per planned horizon
-(``mpqjax.c_physics``, its thread pool on every core, one device).
+(``mpqjax.c_physics``, its thread pool on every core, one device). With --stock-linalg, each
+MJX variant also as ``<variant>_stock``: the same program traced with MJX's own small linear
+algebra (batched dots, a LAPACK Cholesky per particle) instead of ``mpqjax.small_linalg``'s
+elementwise arithmetic, and ``one_stock``'s MJX floor (``mjx_stock_floor_step_ms``): what the
+rewrite buys a training step, in one run (on a CPU; elsewhere the two are the same program).
 
     python benchmarks/protocol.py                        # S = 1, 3, 8 at the paper's K = 60, H = 32
     python benchmarks/protocol.py --seeds 3 --particles 30 60 120 240 480 --horizon 32
     python benchmarks/protocol.py --seeds 3 --particles 60 --horizon 16 32 64
     python benchmarks/protocol.py --env peg --seeds 3 --physics mjx c    # the paper's K, H per task
     python benchmarks/protocol.py --seeds 3 --physics mjx --devices 1 --lambda-rules schedule adaptive
+    python benchmarks/protocol.py --env playground:CartpoleSwingup --seeds 3 --particles 60 \
+        --horizon 8 --physics mjx --devices 1 --stock-linalg --no-validation
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import resource
 import sys
@@ -218,6 +225,10 @@ def main(argv=None):
                         "step; its variants are named <variant>_adaptive)")
     p.add_argument("--ensemble", type=int, default=5, help="Q-heads with --lambda-rules adaptive")
     p.add_argument("--no-validation", action="store_true", help="skip timing validations")
+    p.add_argument("--stock-linalg", action="store_true",
+                   help="also time each MJX variant traced with MJX's own small linear algebra "
+                        "(LAPACK Cholesky, batched dots) instead of mpqjax.small_linalg's "
+                        "(variants <variant>_stock, in the same round-robin)")
     p.add_argument("--out", default="results/benchmarks/protocol.json", help="JSON output")
     args = p.parse_args(argv)
     import mpqjax.envs as envs
@@ -234,20 +245,28 @@ def main(argv=None):
     from planner_step import (c_floor_fn, interleaved, replay_floor_fn, split_variants,
                                warm_until_learning, write_json)
     import jax.numpy as jnp
-    from mpqjax import evaluate, mppi, train
+    from mpqjax import evaluate, mppi, small_linalg, train
 
     splits = split_variants(jax, args.devices)[0]  # before any model touches JAX's backend
     d = envs.make(args.env).defaults
     args.particles = args.particles or [d.particles]
     args.horizon = args.horizon or [d.horizon]
-    variants = {}  # name: (env, particle axis, wrap, λ rule)
+    variants = {}  # name: (env, particle axis, wrap, λ rule, MJX's own linear algebra)
     for rule in args.lambda_rules:
         tag = "" if rule == "schedule" else "_" + rule
         if "mjx" in args.physics:
             for name, (axis, wrap) in splits.items():
-                variants[name + tag] = (envs.make(args.env), axis, wrap, rule)
+                variants[name + tag] = (envs.make(args.env), axis, wrap, rule, False)
+                if args.stock_linalg:
+                    variants[name + "_stock" + tag] = (envs.make(args.env), axis, wrap, rule,
+                                                       True)
         if "c" in args.physics and "c" in envs.make(args.env).physics_backends:
-            variants["c" + tag] = (envs.make(args.env, physics="c"), None, lambda f: f, rule)
+            variants["c" + tag] = (envs.make(args.env, physics="c"), None, lambda f: f, rule,
+                                   False)
+
+    def linalg(stock):  # what every trace of a variant's programs runs on (read at trace time)
+        return (small_linalg.forced(False) if stock and small_linalg.enabled()
+                else contextlib.nullcontext())
     env = envs.make(args.env)
     hp = train.make_hparams(lambda_0=d.lambda_0, lambda_final=d.lambda_final,
                             discount=d.discount, temperature=d.temperature, variance=d.variance,
@@ -261,43 +280,44 @@ def main(argv=None):
             for H in args.horizon:
                 row = {"seeds": S, "particles": K, "horizon": H}
                 progs, evals, progs_state, part_floors = {}, {}, {}, {}
-                for name, (v_env, axis, wrap, rule) in variants.items():
-                    cfg = train.TrainConfig(
-                        mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
-                                             action_dim=env.action_dim),
-                        buffer_size=d.buffer_size, batch_size=d.batch_size,
-                        total_steps=d.total_steps, eval_every=d.eval_every,
-                        eval_episodes=args.eval_episodes, episode_length=env.episode_length,
-                        lambda_rule=rule, ensemble=args.ensemble if rule == "adaptive" else 1)
-                    trainer = train.make_train(v_env, cfg)
-                    keys = jax.random.split(jax.random.PRNGKey(0), S)
-                    state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
+                for name, (v_env, axis, wrap, rule, stock) in variants.items():
+                    with linalg(stock):
+                        cfg = train.TrainConfig(
+                            mppi=mppi.MPPIConfig(horizon=H, num_particles=K, particle_axis=axis,
+                                                 action_dim=env.action_dim),
+                            buffer_size=d.buffer_size, batch_size=d.batch_size,
+                            total_steps=d.total_steps, eval_every=d.eval_every,
+                            eval_episodes=args.eval_episodes, episode_length=env.episode_length,
+                            lambda_rule=rule, ensemble=args.ensemble if rule == "adaptive" else 1)
+                        trainer = train.make_train(v_env, cfg)
+                        keys = jax.random.split(jax.random.PRNGKey(0), S)
+                        state = jax.jit(wrap(jax.vmap(trainer.init, (0, None))))(keys, hp)
 
-                    def steps(st, h, trainer=trainer):  # the training loop's own scan
-                        return trainer.train_steps(st, h, args.scan_steps)[0]
+                        def steps(st, h, trainer=trainer):  # the training loop's own scan
+                            return trainer.train_steps(st, h, args.scan_steps)[0]
 
-                    t0 = time.perf_counter()
-                    run = jax.jit(wrap(jax.vmap(steps, (0, None)))).lower(state, hp).compile()
-                    row[f"{name}_compile_s"] = time.perf_counter() - t0
-                    # at an episode's first step, every buffer holding a minibatch
-                    state = warm_until_learning(run, state, hp, cfg.batch_size)
-                    progs[name] = (lambda run=run, state=state: run(state, hp))
-                    progs_state[name] = state
-                    part_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
-                                                                H, args.scan_steps)
-                    part_floors[name + "_learn_floor"] = learn_floor_fn(trainer, state, hp,
-                                                                        args.scan_steps)
-                    part_floors[name + "_world_floor"] = world_floor_fn(v_env, state, hp,
-                                                                        args.scan_steps)
-                    if not args.no_validation:
-                        fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
-                            k, q, jnp.float32(0.8), hp, starts))
                         t0 = time.perf_counter()
-                        q = jax.vmap(trainer.planner_q)(state)
-                        ev = jax.jit(wrap(fn)).lower(keys, q).compile()
-                        row[f"{name}_validation_compile_s"] = time.perf_counter() - t0
-                        jax.block_until_ready(ev(keys, q))
-                        evals[name] = (lambda ev=ev, keys=keys, q=q: ev(keys, q))
+                        run = jax.jit(wrap(jax.vmap(steps, (0, None)))).lower(state, hp).compile()
+                        row[f"{name}_compile_s"] = time.perf_counter() - t0
+                        # at an episode's first step, every buffer holding a minibatch
+                        state = warm_until_learning(run, state, hp, cfg.batch_size)
+                        progs[name] = (lambda run=run, state=state: run(state, hp))
+                        progs_state[name] = state
+                        part_floors[name + "_q_floor"] = q_floor_fn(trainer, v_env, state, hp, S, K,
+                                                                    H, args.scan_steps)
+                        part_floors[name + "_learn_floor"] = learn_floor_fn(trainer, state, hp,
+                                                                            args.scan_steps)
+                        part_floors[name + "_world_floor"] = world_floor_fn(v_env, state, hp,
+                                                                            args.scan_steps)
+                        if not args.no_validation:
+                            fn = jax.vmap(lambda k, q, trainer=trainer: trainer.evaluate(
+                                k, q, jnp.float32(0.8), hp, starts))
+                            t0 = time.perf_counter()
+                            q = jax.vmap(trainer.planner_q)(state)
+                            ev = jax.jit(wrap(fn)).lower(keys, q).compile()
+                            row[f"{name}_validation_compile_s"] = time.perf_counter() - t0
+                            jax.block_until_ready(ev(keys, q))
+                            evals[name] = (lambda ev=ev, keys=keys, q=q: ev(keys, q))
                 # Round-robin with the C floor for the same model steps, so load drift on this
                 # shared machine hits every variant alike.
                 floor_call, pool = c_floor_fn(env, S * K, H * substeps, 2)
@@ -318,17 +338,24 @@ def main(argv=None):
                     calls["adaptive_replay_floor"], pool = replay_floor_fn(
                         variants["c_adaptive"][0]._c, progs["c_adaptive"])
                     pools.append(pool)
-                if "one" in progs:  # and the MJX physics of the planning alone (the same
-                    # S x K x H rollouts from the training's own states, no Q, no learning)
-                    calls["mjx_floor"] = mjx_floor_fn(variants["one"][0], progs_state["one"],
-                                                      hp, S, K, H, args.scan_steps)
+                # and the MJX physics of the planning alone (the same S x K x H rollouts from
+                # the training's own states, no Q, no learning), with each linear algebra timed
+                mjx_floors = {"one": "mjx_floor", "one_stock": "mjx_stock_floor"}
+                for name, floor in mjx_floors.items():
+                    if name in progs:
+                        with linalg(variants[name][4]):
+                            calls[floor] = mjx_floor_fn(variants[name][0], progs_state[name],
+                                                        hp, S, K, H, args.scan_steps)
                 medians = interleaved(calls, args.repeats)
                 floor_step = medians["floor"] / reps
-                if "mjx_floor" in medians:
-                    mjx_step = medians["mjx_floor"] / args.scan_steps
-                    row.update(mjx_floor_step_ms=1e3 * mjx_step,
-                               one_step_over_mjx_floor=medians["one"] / args.scan_steps
-                               / mjx_step)
+                for name, floor in mjx_floors.items():
+                    if floor in medians:
+                        mjx_step = medians[floor] / args.scan_steps
+                        row.update({f"{floor}_step_ms": 1e3 * mjx_step,
+                                    f"{name}_step_over_{floor}": medians[name] / args.scan_steps
+                                    / mjx_step})
+                if "one_stock" in medians:  # what the rewrite buys the whole training step
+                    row["one_over_one_stock"] = medians["one"] / medians["one_stock"]
                 row["floor_step_ms"] = 1e3 * floor_step
                 val = interleaved(val_calls, 2) if val_calls else {}
                 for pool in pools:
@@ -362,7 +389,8 @@ def main(argv=None):
                     msg += (f" [{name}] step {1e3 * step_s:6.2f} ms ({step_s / floor_step:.2f}x "
                             f"C floor; its Q alone {1e3 * q_step:.2f} ms), compile "
                             f"{row[name + '_compile_s']:4.1f} s")
-                    physics = {"one": "mjx_floor_step_ms", "c": "c_replay_floor_step_ms",
+                    physics = {"one": "mjx_floor_step_ms", "one_stock": "mjx_stock_floor_step_ms",
+                               "c": "c_replay_floor_step_ms",
                                "c_adaptive": "c_adaptive_replay_floor_step_ms"}
                     if row.get(physics.get(name)):  # what the step adds to its physics and Q
                         row[f"{name}_step_over_physics_plus_q"] = step_s / (
@@ -386,9 +414,11 @@ def main(argv=None):
                                     f"{name}_protocol_over_floor": predicted / floor_total})
                         msg += (f", validation {val[name]:5.1f} s, protocol "
                                 f"{predicted / 60:5.1f} min = {predicted / floor_total:.2f}x floor")
-                    if name == "one" and "mjx_floor_step_ms" in row:
-                        msg += (f"; against its MJX planning rollouts alone: step "
-                                f"{row['one_step_over_mjx_floor']:.2f}x")
+                    mjx_floor = {"one": "mjx_floor", "one_stock": "mjx_stock_floor"}.get(name)
+                    if mjx_floor and f"{mjx_floor}_step_ms" in row:
+                        msg += (f"; against its MJX planning rollouts alone "
+                                f"({row[mjx_floor + '_step_ms']:.2f} ms): step "
+                                f"{row[f'{name}_step_over_{mjx_floor}']:.2f}x")
                     if name == "c_adaptive" and "c_adaptive_replay_floor_step_ms" in row:
                         msg += (f"; against its replayed physics: step "
                                 f"{row['c_adaptive_step_over_replay_floor']:.2f}x")
@@ -404,6 +434,9 @@ def main(argv=None):
                                        c_protocol_over_replay_floor=predicted / replay_total)
                             msg += (f", validation {row['c_validation_over_replay_floor']:.2f}x, "
                                     f"protocol {predicted / replay_total:.2f}x")
+                if "one_over_one_stock" in row:
+                    msg += (f"; one over one_stock (small_linalg's over MJX's own linear "
+                            f"algebra): step {row['one_over_one_stock']:.2f}x")
                 rows.append(row)
                 print(msg, flush=True)
     rss_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20

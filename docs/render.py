@@ -116,6 +116,14 @@ BENCH["playground-task-step"] = (("results/benchmarks/task_step-playground.json"
     ("compile MJX / C", "{mjx_compile_s:.1f} / {c_compile_s:.1f} s"),
 ])
 
+BENCH["playground-small-linalg-step"] = (
+    ("results/benchmarks/task_step-playground-small-linalg.json",), [
+        ("planning batch (MJX)", "{env}, K = {particles}, H = {horizon}, {substeps} substep{'s' if substeps > 1 else ''}"),
+        ("small_linalg / MJX's own", "{mjx_ms:.2f} / {mjx_stock_ms:.2f} ms"),
+        ("ratio", "{mjx_over_mjx_stock:.2f}x"),
+        ("compile (small_linalg / own)", "{mjx_compile_s:.1f} / {mjx_stock_compile_s:.1f} s"),
+    ])
+
 BENCH["playground-protocol"] = (("results/benchmarks/protocol-playground-cheetah.json",), [
     ("training program", "CheetahRun, {seeds} seeds, K = {particles}, H = {horizon}"),
     ("per real step, MJX / C", "{one_step_ms:.1f} / {c_step_ms:.1f} ms"),
@@ -193,6 +201,18 @@ BENCH_ROWS = {
     "playground-floors-f26": _floors(("c-CheetahRun-f26-packed", "mjx-{}-f26"),
                                      "the four floors over physics",
                                      "{v}_step_ms / {v}_step_over_floors / {phys}"),
+    "playground-small-linalg": (
+        ["task (MJX, 3 seeds, K = 60, H = 8)", "training step, small_linalg / MJX's own",
+         "ratio", "its planning rollouts alone, small_linalg / MJX's own", "ratio",
+         "step over its rollouts, small_linalg / MJX's own",
+         "compile, small_linalg / MJX's own"],
+        [(f"results/benchmarks/protocol-playground-mjx-{t}-f26-linalg.json", 0, [
+            "{env}", "{one_step_ms:.2f} / {one_stock_step_ms:.2f} ms", "{one_over_one_stock:.2f}x",
+            "{mjx_floor_step_ms:.2f} / {mjx_stock_floor_step_ms:.2f} ms",
+            "{mjx_floor_step_ms / mjx_stock_floor_step_ms:.2f}x",
+            "{one_step_over_mjx_floor:.2f}x / {one_stock_step_over_mjx_stock_floor:.2f}x",
+            "{one_compile_s:.1f} / {one_stock_compile_s:.1f} s"])
+         for t in ("CartpoleSwingup", "PendulumSwingup", "AcrobotSwingup")]),
     "c-physics-ab": (
         ["task (C MuJoCo, 3 seeds, K = 60, H = 8)", "training step, packed / six arrays",
          "ratio", "true-world step, packed / six arrays", "ratio",

@@ -9,7 +9,15 @@ length, its action bounds (the actuators' control range; Playground writes the a
 or C MuJoCo (``physics="c"``; the default on a CPU for envs whose geoms can touch, where MJX's
 collision and constraint solve cost most).
 
-C MuJoCo under a Playground env: every dm_control env steps its physics with one function,
+MJX under a Playground env: every dm_control env steps its physics with one function,
+``mjx_env.step(model, data, action, n_substeps)``, a ``lax.scan`` of ``mjx.step``. The adapter
+swaps it (``stepped_by``) for ``mjx_substeps``, the same scan over the tasks' own MJX step
+(``base.mjx_step``), so that on XLA:CPU its small linear algebra is elementwise arithmetic
+(``mpqjax.small_linalg``, whose rewrite does not enter a scan's body from outside): the training
+step 0.63-0.76x the time on the contact-free tasks (docs/performance.md); with
+``MPQJAX_SMALL_LINALG=0`` the step is Playground's own to the bit.
+
+C MuJoCo under a Playground env: every dm_control env steps its physics with the same function,
 ``mjx_env.step(model, data, action, n_substeps)``, and then computes its reward and observation
 from the ``mjx.Data`` that returns. ``stepped_by`` swaps that function (while the env's ``step``
 or ``reset`` is traced) for one that steps C MuJoCo (``mpqjax.c_physics``) from the data's
@@ -35,7 +43,6 @@ model is the one the compiled step uses (tests/test_playground.py checks it agai
 from __future__ import annotations
 
 import contextlib
-import functools
 from typing import Any
 
 import chex
@@ -43,6 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mpqjax import small_linalg
 from mpqjax.envs import base
 from mpqjax.envs.base import Env, TaskDefaults, level_barriers
 
@@ -162,6 +170,20 @@ def dm_control_ball_start(pg_env: Any, model: Any, key: chex.PRNGKey, state: Any
 DM_CONTROL_STARTS = {"BallInCup": dm_control_ball_start}
 
 
+def mjx_substeps(model: Any, data: Any, action: jax.Array, n_substeps: int = 1) -> Any:
+    """``mjx_env.step`` (Playground's physics: ``n_substeps`` MJX steps with ctrl = action) on
+    the tasks' own MJX step, ``base.mjx_step``: on XLA:CPU its small dots, Cholesky and triangular
+    solves as elementwise arithmetic (``mpqjax.small_linalg``; the same states to float rounding,
+    no LAPACK call per particle), chosen at trace time. Playground's own calls ``mjx.step``
+    inside a ``scan``, whose body the rewrite of the whole env step does not enter."""
+    step = base.mjx_step()
+
+    def one(d, _):
+        return step(model, d.replace(ctrl=action)), None
+
+    return jax.lax.scan(one, data, (), n_substeps)[0]
+
+
 @contextlib.contextmanager
 def stepped_by(physics: Any):
     """Within the block, Playground's envs step their physics with ``physics`` (the signature of
@@ -222,6 +244,7 @@ class PlaygroundTask(Env):
         self._pg.unwrapped._mjx_model = base.put_model(self._pg.mj_model).replace(
             tex_data=np.zeros(0, np.uint8))
         self.mj_model = self._pg.mj_model
+        self._traces: dict = {}  # _kept's
         self.name = PREFIX + env_name
         self.fields = tuple(fields)
         # dm_control's start distribution where Playground's reset lacks it (DM_CONTROL_STARTS)
@@ -281,36 +304,39 @@ class PlaygroundTask(Env):
         return nominal, biased
 
     def _physics(self) -> contextlib.AbstractContextManager:
-        """What Playground steps its physics with: its own MJX step, or C MuJoCo."""
-        return contextlib.nullcontext() if self._c is None else stepped_by(self._c_step)
+        """What Playground steps its physics with: the tasks' MJX step, or C MuJoCo."""
+        return stepped_by(mjx_substeps if self._c is None else self._c_step)
 
     def reset(self, key: chex.PRNGKey, model: Any) -> Any:
-        return self._reset(key, model)
+        return self._kept("reset", self._reset_fn)(key, model)
 
     def step(self, model: Any, state: Any, action: jax.Array) -> tuple[Any, jax.Array]:
-        return self._step(model, state, action)
+        return self._kept("step", self._step_fn)(model, state, action)
 
-    # Playground's reset and step, traced once per argument types in a program (its own MJX
-    # step is not ours, so ``small_linalg``'s kept trace does not serve it)
-    @functools.cached_property
-    def _reset(self) -> Any:
-        def reset(key, model):
-            with on_model(self._pg, model) as env, level_barriers(), self._physics():
-                if self._start is None:
-                    return env.reset(key)
-                k_env, k_start = jax.random.split(key)
-                return self._start(env, model, k_start, env.reset(k_env))
-        return base.traced_once(reset)
+    def _kept(self, name: str, fn: Any) -> Any:
+        """``fn`` traced once per argument types in a program (``base.traced_once``: every
+        rollout, planner and validation steps the task) and per ``small_linalg`` choice, which
+        is read at trace time (benchmarks trace both)."""
+        key = (name, small_linalg.enabled())
+        if key not in self._traces:
+            # a new function object per key: jit's trace cache would take two equal bound
+            # methods for one function and give the second choice the first one's trace
+            self._traces[key] = base.traced_once(lambda *args: fn(*args))
+        return self._traces[key]
 
-    @functools.cached_property
-    def _step(self) -> Any:
-        def step(model, state, action):
-            action = jnp.clip(action, self.action_low, self.action_high)
-            # Playground steps MJX itself: its deep trees (walker, cheetah) get the barriers
-            with on_model(self._pg, model) as env, level_barriers(), self._physics():
-                nxt = env.step(state, action)
-            return nxt, -nxt.reward
-        return base.traced_once(step)
+    def _reset_fn(self, key: chex.PRNGKey, model: Any) -> Any:
+        with on_model(self._pg, model) as env, level_barriers(), self._physics():
+            if self._start is None:
+                return env.reset(key)
+            k_env, k_start = jax.random.split(key)
+            return self._start(env, model, k_start, env.reset(k_env))
+
+    def _step_fn(self, model: Any, state: Any, action: jax.Array) -> tuple[Any, jax.Array]:
+        action = jnp.clip(action, self.action_low, self.action_high)
+        # Playground's deep trees (walker, cheetah) get the barriers in what it computes itself
+        with on_model(self._pg, model) as env, level_barriers(), self._physics():
+            nxt = env.step(state, action)
+        return nxt, -nxt.reward
 
     # ------------------------------------------------------------ C MuJoCo under Playground
     def _c_run(self, model: Any, data: Any, ctrl: jax.Array):

@@ -58,13 +58,47 @@ def test_adapter_equals_the_playground_env_under_jit_and_vmap(task):
             return s, (s.data.qpos, s.data.qvel, s.reward)
         return jax.lax.scan(body, pg.reset(k), acts)[1]
 
-    a = jax.jit(jax.vmap(ours))(keys, actions)
+    from mpqjax import small_linalg
+    with small_linalg.forced(False):  # MJX's own linear algebra, as Playground steps it
+        a = jax.jit(jax.vmap(ours))(keys, actions)
+    with small_linalg.forced(True):  # the rewrite (the CPU default): float rounding apart
+        fast = jax.jit(jax.vmap(lambda k, acts: ours(k, acts)))(keys, actions)
     b = jax.jit(jax.vmap(theirs))(keys, actions)
-    for x, y in zip(a, b):
+    for x, y, z in zip(a, b, fast):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(z), np.asarray(y), rtol=1e-4, atol=1e-5)
     assert float(jnp.abs(a[2]).sum()) > 0  # real rewards, not zeros
     assert task.obs_dim == pg.observation_size and task.episode_length == 1000
     np.testing.assert_array_equal(task.action_low, [-1.0])
+
+
+@needs_extra
+def test_the_mjx_step_is_small_linalgs_and_without_it_playgrounds_own(task):
+    """On XLA:CPU the adapter steps Playground's physics through ``base.mjx_step``
+    (``mpqjax.small_linalg``): its compiled step has no LAPACK call, where Playground's own has a
+    Cholesky and solves per particle; with the rewrite off, the step is Playground's to the bit."""
+    from mpqjax import small_linalg
+    pg = task.playground_env
+    model = task.nominal_model()
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    actions = jax.random.uniform(jax.random.PRNGKey(6), (4, 1), minval=-1, maxval=1)
+    states = jax.vmap(pg.reset)(keys)
+    args = (states, actions)
+
+    def compiled(f):
+        return jax.jit(jax.vmap(f)).lower(*args).compile()
+
+    theirs = compiled(lambda s, a: pg.step(s, a).data.qacc)
+    with small_linalg.forced(False):
+        stock = compiled(lambda s, a: task.step(model, s, a)[0].data.qacc)
+    with small_linalg.forced(True):
+        rewritten = compiled(lambda s, a: task.step(model, s, a)[0].data.qacc)
+    if jax.default_backend() == "cpu":  # elsewhere small_linalg is off and both are MJX's
+        assert "lapack" in theirs.as_text() and "lapack" not in rewritten.as_text()
+    np.testing.assert_array_equal(np.asarray(stock(*args)), np.asarray(theirs(*args)))
+    np.testing.assert_allclose(np.asarray(rewritten(*args)), np.asarray(theirs(*args)),
+                               rtol=1e-5, atol=1e-5)
+    assert float(jnp.abs(theirs(*args)).max()) > 1e-3  # real accelerations
 
 
 @needs_extra
