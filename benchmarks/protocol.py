@@ -414,7 +414,7 @@ def main(argv=None):
                                     f"{name}_protocol_over_floor": predicted / floor_total})
                         msg += (f", validation {val[name]:5.1f} s, protocol "
                                 f"{predicted / 60:5.1f} min = {predicted / floor_total:.2f}x floor")
-                    mjx_floor = {"one": "mjx_floor", "one_stock": "mjx_stock_floor"}.get(name)
+                    mjx_floor = mjx_floors.get(name)
                     if mjx_floor and f"{mjx_floor}_step_ms" in row:
                         msg += (f"; against its MJX planning rollouts alone "
                                 f"({row[mjx_floor + '_step_ms']:.2f} ms): step "
