@@ -172,16 +172,11 @@ DM_CONTROL_STARTS = {"BallInCup": dm_control_ball_start}
 
 def mjx_substeps(model: Any, data: Any, action: jax.Array, n_substeps: int = 1) -> Any:
     """``mjx_env.step`` (Playground's physics: ``n_substeps`` MJX steps with ctrl = action) on
-    the tasks' own MJX step, ``base.mjx_step``: on XLA:CPU its small dots, Cholesky and triangular
+    the tasks' own MJX steps (``base.physics_steps`` of ``base.mjx_step``): on XLA:CPU its small dots, Cholesky and triangular
     solves as elementwise arithmetic (``mpqjax.small_linalg``; the same states to float rounding,
     no LAPACK call per particle), chosen at trace time. Playground's own calls ``mjx.step``
     inside a ``scan``, whose body the rewrite of the whole env step does not enter."""
-    step = base.mjx_step()
-
-    def one(d, _):
-        return step(model, d.replace(ctrl=action)), None
-
-    return jax.lax.scan(one, data, (), n_substeps)[0]
+    return base.physics_steps(model, data.replace(ctrl=action), n_substeps)
 
 
 @contextlib.contextmanager

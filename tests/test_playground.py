@@ -95,10 +95,10 @@ def test_the_mjx_step_is_small_linalgs_and_without_it_playgrounds_own(task):
         rewritten = compiled(lambda s, a: task.step(model, s, a)[0].data.qacc)
     if jax.default_backend() == "cpu":  # elsewhere small_linalg is off and both are MJX's
         assert "lapack" in theirs.as_text() and "lapack" not in rewritten.as_text()
-    np.testing.assert_array_equal(np.asarray(stock(*args)), np.asarray(theirs(*args)))
-    np.testing.assert_allclose(np.asarray(rewritten(*args)), np.asarray(theirs(*args)),
-                               rtol=1e-5, atol=1e-5)
-    assert float(jnp.abs(theirs(*args)).max()) > 1e-3  # real accelerations
+    want = np.asarray(theirs(*args))
+    np.testing.assert_array_equal(np.asarray(stock(*args)), want)
+    np.testing.assert_allclose(np.asarray(rewritten(*args)), want, rtol=1e-5, atol=1e-5)
+    assert float(np.abs(want).max()) > 1e-3  # real accelerations
 
 
 @needs_extra
