@@ -171,10 +171,11 @@ DM_CONTROL_STARTS = {"BallInCup": dm_control_ball_start}
 
 
 def mjx_substeps(model: Any, data: Any, action: jax.Array, n_substeps: int = 1) -> Any:
-    """``mjx_env.step`` (Playground's physics: ``n_substeps`` MJX steps with ctrl = action) on
-    the tasks' own MJX steps (``base.physics_steps`` of ``base.mjx_step``): on XLA:CPU its small dots, Cholesky and triangular
-    solves as elementwise arithmetic (``mpqjax.small_linalg``; the same states to float rounding,
-    no LAPACK call per particle), chosen at trace time. Playground's own calls ``mjx.step``
+    """``mjx_env.step`` (Playground's physics: ``n_substeps`` MJX steps with ctrl = action) as
+    the tasks' own MJX steps (``base.physics_steps`` of ``base.mjx_step``): on XLA:CPU their
+    small dots, Cholesky and triangular solves as elementwise arithmetic
+    (``mpqjax.small_linalg``; the same states to float rounding, no LAPACK call per particle),
+    chosen at trace time. Playground's own calls ``mjx.step``
     inside a ``scan``, whose body the rewrite of the whole env step does not enter."""
     return base.physics_steps(model, data.replace(ctrl=action), n_substeps)
 
